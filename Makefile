@@ -1,0 +1,56 @@
+# socnav-data: the pipeline's map. `make help` lists the targets; each stage target is one `socnav` call.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
+APT_PACKAGES := libusb-1.0-0
+WORKERS ?= 2
+DEMO_OUT ?= data/demo
+EPISODES ?= $(DEMO_OUT)/episodes
+SAMPLES ?= data/samples
+DATA ?= $(DEMO_OUT)/samples
+PYTEST_ARGS ?=
+
+.PHONY: help setup demo test test-slow samples validate bench lint clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+setup: $(STAMP)  ## create .venv and install everything (apt packages too), idempotently
+
+$(STAMP): pyproject.toml
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing apt packages:$$missing"; \
+	  ($(SUDO) apt-get update -qq && $(SUDO) DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) \
+	    || { echo "could not install$$missing: install them with apt-get, then rerun make"; exit 1; }; \
+	fi
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+demo: setup  ## build, shard and validate the demo dataset (synthetic episodes) into data/demo
+	$(BIN)/socnav demo --out $(DEMO_OUT) --workers $(WORKERS)
+
+test: setup  ## the fast test suite
+	$(BIN)/pytest -m "not slow" -n 2 $(PYTEST_ARGS)
+
+test-slow: setup  ## heavy end-to-end tests (CI runs them too)
+	$(BIN)/pytest -m slow $(PYTEST_ARGS)
+
+samples: setup  ## stage build_samples: EPISODES -> SAMPLES shards
+	$(BIN)/socnav build-samples $(EPISODES) --out $(SAMPLES) --workers $(WORKERS)
+
+validate: setup  ## stage validate_shards on DATA (default: the demo's shards)
+	$(BIN)/socnav validate $(DATA) --workers $(WORKERS)
+
+bench: setup  ## benchmarks: shard writer/reader vs pyarrow and webdataset, loader vs decode limit
+	$(BIN)/python bench/shards.py
+
+lint: setup  ## ruff
+	$(BIN)/ruff check socnav_data pipelines cli tests bench
+
+clean:  ## remove generated data (keeps .venv)
+	rm -rf data

@@ -1,0 +1,68 @@
+"""The demo job: synthetic Episodes -> build_samples -> validate, end to end on built-in inputs.
+
+    run(cfg, out_dir) -> StageResult
+
+Writes `out_dir/episodes/` (Episode folders drawn with OpenCV: a walk with a stop and a turn) and
+`out_dir/samples/` (shards + manifest), then validates the shards. Later stages join the demo here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from socnav_data.errors import ValidationFailed
+from socnav_data.splits import SplitSpec
+from socnav_data.synthetic import WalkSpec, make_episode
+from socnav_data.validate import validate
+
+from . import build_samples
+from ._stage import StageResult
+
+STAGE = "demo"
+
+
+@dataclass(frozen=True)
+class Config:
+    """Size of the demo dataset."""
+
+    recordings: int = 4
+    episodes_per_recording: int = 2
+    seed: int = 0
+    walk: WalkSpec = field(default_factory=WalkSpec)
+    # Small files so that even the demo has several shards and row groups; even splits of recordings.
+    samples: build_samples.Config = field(
+        default_factory=lambda: replace(build_samples.PRESETS["small"], splits=SplitSpec(0.5, 0.25, 0.25, seed=1))
+    )
+
+
+PRESETS = {"default": Config(), "tiny": Config(recordings=2, episodes_per_recording=1, walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0))}
+
+
+def run(cfg: Config, out_dir: Path, *, overwrite: bool = False, workers: int = 1, progress: bool = True) -> StageResult:
+    """Build, shard and validate the demo dataset under `out_dir`; raises `ValidationFailed` on problems."""
+    out_dir = Path(out_dir)
+    t0 = time.perf_counter()
+    episodes_dir = out_dir / "episodes"
+    episodes_dir.mkdir(parents=True, exist_ok=True)
+    for r in range(cfg.recordings):
+        for e in range(cfg.episodes_per_recording):
+            ep_id = f"demo_r{r:02d}_e{e:02d}"
+            if not (episodes_dir / ep_id / "episode.json").is_file():
+                make_episode(episodes_dir, ep_id, seed=cfg.seed * 1000 + r * 100 + e, spec=cfg.walk,
+                             recording_id=f"demo_rec_{r:02d}", overwrite=True)
+    built = build_samples.run(cfg.samples, [episodes_dir], out_dir / "samples", overwrite=overwrite,
+                              workers=workers, progress=progress)
+    report = validate(out_dir / "samples", workers=workers, progress=progress)
+    if not report.ok:
+        raise ValidationFailed(out_dir / "samples", report.problems)
+    secs = time.perf_counter() - t0
+    c = built.counts
+    tags = " ".join(f"{k}={v}" for k, v in c.get("by_tag", {}).items())
+    summary = (
+        f"demo: episodes={built.manifest['stats']['episodes']} samples={c['total']} "
+        + " ".join(f"{k}={v}" for k, v in c["by_split"].items())
+        + f" files={report.files} valid=yes [{tags}] in {secs:.1f}s -> {out_dir / 'samples'}"
+    )
+    return StageResult(STAGE, out_dir, built.skipped, c, summary, built.manifest)

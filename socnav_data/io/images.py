@@ -1,0 +1,44 @@
+"""OpenCV adapter: JPEG encode/decode. Every cv2 call of the package lives here."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..errors import SocnavError
+
+JPEG_SOI = b"\xff\xd8"
+JPEG_EOI = b"\xff\xd9"
+
+
+class ImageError(SocnavError):
+    """An image cannot be encoded or decoded."""
+
+    code = "bad_image"
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
+    """[H, W, 3] uint8 RGB -> JPEG bytes (deterministic for the same pixels and OpenCV build)."""
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ImageError(None, None, f"JPEG encoding failed for an image of shape {rgb.shape}")
+    return buf.tobytes()
+
+
+def decode_jpeg(data: bytes, where: str | None = None) -> np.ndarray:
+    """JPEG bytes -> [H, W, 3] uint8 RGB; raises `ImageError` when the bytes do not decode."""
+    arr = np.frombuffer(data, dtype=np.uint8)
+    img = cv2.imdecode(arr, cv2.IMREAD_COLOR) if arr.size else None
+    if img is None:
+        raise ImageError(where, None, f"{len(data)} bytes do not decode as an image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def looks_like_jpeg(data: bytes) -> bool:
+    """Cheap structural check: SOI marker at the start and EOI marker at the end."""
+    return len(data) > 4 and data[:2] == JPEG_SOI and data.rstrip(b"\x00")[-2:] == JPEG_EOI
+
+
+def set_threads(n: int) -> None:
+    """Limit OpenCV's own thread pool (0 in loader workers, which are already parallel)."""
+    cv2.setNumThreads(n)

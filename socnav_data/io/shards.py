@@ -1,0 +1,248 @@
+"""pyarrow adapter: write and read sample shards (Parquet). Every pyarrow.parquet call lives here.
+
+A shard is `{family}/{split}-{index:05d}.parquet`: about 1,000 rows per file in row groups of about
+100, JPEG columns stored uncompressed (they are compressed already) and without statistics, the
+other columns zstd-compressed. Files are written to a temporary name, fsynced and renamed, so a file
+with the final name is always complete.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ..errors import ShardError
+from ..manifest import sha256_file
+from ..schemas import arrow_schema, binary_fields, record_problems
+
+SHARD_SUFFIX = ".parquet"
+
+
+@dataclass(frozen=True)
+class ShardFile:
+    """One written shard: path relative to the dataset folder, counts, digest."""
+
+    path: str
+    family: str
+    split: str
+    samples: int
+    sha256: str
+    bytes: int
+
+
+def shard_name(family: str, split: str, index: int) -> str:
+    return f"{family}/{split}-{index:05d}{SHARD_SUFFIX}"
+
+
+def _write_options(schema_name: str) -> dict[str, Any]:
+    binary = set(binary_fields(schema_name))
+    names = arrow_schema(schema_name).names
+    return {
+        "compression": {n: ("none" if n in binary else "zstd") for n in names},
+        "write_statistics": [n for n in names if n not in binary],
+        "use_dictionary": [n for n in names if n not in binary],
+    }
+
+
+def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> None:
+    """Write `table` as Parquet at `path` via a temporary file, fsync, rename."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        pq.write_table(table, tmp, row_group_size=row_group_rows, **_write_options(schema_name))
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except (OSError, pa.ArrowException) as exc:
+        tmp.unlink(missing_ok=True)
+        raise ShardError(path, None, f"cannot write shard: {exc}") from exc
+
+
+def check_row(schema_name: str, rec: dict[str, Any], binary: list[str]) -> list[tuple[str, str]]:
+    """Problems of one row before writing: schema (without bytes) and non-finite numbers."""
+    meta = {k: v for k, v in rec.items() if k not in binary}
+    problems = record_problems(schema_name, meta)
+    for k, v in meta.items():
+        flat = np.asarray(v, dtype=object).ravel() if isinstance(v, list) else [v]
+        if any(isinstance(x, float) and not np.isfinite(x) for x in flat):
+            problems.append((k, "non-finite value"))
+    return problems
+
+
+class ShardWriter:
+    """Collect rows of one (family, split) and write them in files of `rows_per_file`.
+
+    Rows (dicts via `write`, or Arrow tables already checked via `write_table`) must arrive in their
+    final order (sorted by key). `write` checks each row against the schema first and raises
+    `ShardError` naming the key and fields of a bad row. Memory holds at most one file of rows.
+    """
+
+    def __init__(
+        self,
+        folder: Path,
+        family: str,
+        split: str,
+        schema_name: str,
+        rows_per_file: int = 1000,
+        row_group_rows: int = 100,
+        validate: bool = True,
+    ) -> None:
+        self.folder = Path(folder)
+        self.family, self.split = family, split
+        self.schema_name = schema_name
+        self.schema = arrow_schema(schema_name)
+        self.rows_per_file, self.row_group_rows = rows_per_file, row_group_rows
+        self.validate = validate
+        self._binary = binary_fields(schema_name)
+        self._rows: list[dict[str, Any]] = []
+        self._tables: list[pa.Table] = []
+        self._buffered = 0
+        self.files: list[ShardFile] = []
+
+    def write(self, rec: dict[str, Any]) -> None:
+        """Check and buffer one row."""
+        if self.validate:
+            raise_row_problems(self.schema_name, rec, self._binary)
+        self._rows.append(rec)
+        if len(self._rows) >= self.row_group_rows:
+            self._rows_to_table()
+
+    def write_table(self, table: pa.Table) -> None:
+        """Buffer rows that are already an Arrow table of this schema."""
+        self._rows_to_table()
+        if table.schema != self.schema:
+            table = table.cast(self.schema)
+        self._tables.append(table)
+        self._buffered += table.num_rows
+        while self._buffered >= self.rows_per_file:
+            self._flush(self.rows_per_file)
+
+    def _rows_to_table(self) -> None:
+        if self._rows:
+            rows, self._rows = self._rows, []
+            self.write_table(pa.Table.from_pylist(rows, schema=self.schema))
+
+    def _flush(self, n: int) -> None:
+        if self._buffered == 0:
+            return
+        table = pa.concat_tables(self._tables)
+        head, rest = table.slice(0, n), table.slice(n)
+        rel = shard_name(self.family, self.split, len(self.files))
+        path = self.folder / rel
+        write_table_atomic(head, path, self.schema_name, self.row_group_rows)
+        self.files.append(
+            ShardFile(rel, self.family, self.split, head.num_rows, sha256_file(path), path.stat().st_size)
+        )
+        self._tables = [rest] if rest.num_rows else []
+        self._buffered = rest.num_rows
+
+    def close(self) -> list[ShardFile]:
+        """Write what is left; return every file written."""
+        self._rows_to_table()
+        self._flush(self._buffered)
+        return self.files
+
+
+def raise_row_problems(schema_name: str, rec: dict[str, Any], binary: list[str]) -> None:
+    """Raise `ShardError` naming the key and every bad field of a row about to be written."""
+    problems = check_row(schema_name, rec, binary)
+    if problems:
+        raise ShardError(
+            f"row {rec.get('key')}",
+            ", ".join(f for f, _ in problems),
+            "; ".join(f"{f}: {m}" for f, m in problems),
+            "the stage built an invalid row; please report it",
+        )
+
+
+def write_rows_streaming(
+    path: Path, rows: Iterator[dict[str, Any]], schema_name: str, row_group_rows: int = 100
+) -> int:
+    """Check and write rows to one Parquet file, one row group at a time (memory: one row group).
+
+    Written to a temporary name and renamed. Returns the number of rows written.
+    """
+    schema = arrow_schema(schema_name)
+    binary = binary_fields(schema_name)
+    tmp = path.with_name(f".{path.name}.tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n = 0
+    try:
+        with pq.ParquetWriter(tmp, schema, **_write_options(schema_name)) as writer:
+            batch: list[dict[str, Any]] = []
+            for rec in rows:
+                raise_row_problems(schema_name, rec, binary)
+                batch.append(rec)
+                if len(batch) >= row_group_rows:
+                    writer.write_table(pa.Table.from_pylist(batch, schema=schema))
+                    n, batch = n + len(batch), []
+            if batch:
+                writer.write_table(pa.Table.from_pylist(batch, schema=schema))
+                n += len(batch)
+        os.replace(tmp, path)
+    except (OSError, pa.ArrowException) as exc:
+        tmp.unlink(missing_ok=True)
+        raise ShardError(path, None, f"cannot write: {exc}") from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return n
+
+
+def open_shard(path: Path) -> pq.ParquetFile:
+    """Open a shard, raising `ShardError` for a file that is not complete Parquet."""
+    try:
+        return pq.ParquetFile(path)
+    except FileNotFoundError as exc:
+        raise ShardError(path, None, "file missing") from exc
+    except (OSError, pa.ArrowException) as exc:
+        raise ShardError(path, None, f"not a readable Parquet file (truncated or corrupt?): {exc}") from exc
+
+
+def iter_row_groups(path: Path, columns: list[str] | None = None) -> Iterator[pa.Table]:
+    """Row groups of one shard as Arrow tables."""
+    pf = open_shard(path)
+    for i in range(pf.num_row_groups):
+        yield pf.read_row_group(i, columns=columns)
+
+
+def read_row_group(path: Path, index: int, columns: list[str] | None = None) -> pa.Table:
+    return open_shard(path).read_row_group(index, columns=columns)
+
+
+def row_group_sizes(path: Path) -> list[int]:
+    """Rows per row group, from the footer only."""
+    md = open_shard(path).metadata
+    return [md.row_group(i).num_rows for i in range(md.num_row_groups)]
+
+
+def column_numpy(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """A (nested) fixed-size-list or scalar numeric column as a dense numpy array [N, ...]."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    shape = [len(arr)]
+    while pa.types.is_fixed_size_list(arr.type):
+        shape.append(arr.type.list_size)
+        arr = arr.flatten()
+    return arr.to_numpy(zero_copy_only=False).reshape(shape)
+
+
+def table_columns(table: pa.Table) -> dict[str, Any]:
+    """A row group as columns: numpy arrays for numbers and fixed-size lists, Python lists otherwise."""
+    out: dict[str, Any] = {}
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        typ = col.type
+        if pa.types.is_fixed_size_list(typ) or pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_boolean(typ):
+            out[name] = column_numpy(col)
+        else:
+            out[name] = col.to_pylist()
+    return out

@@ -1,0 +1,194 @@
+"""PyTorch `IterableDataset` over point-goal shards.
+
+Order of one epoch is a pure function of (seed, epoch, worker layout, shard footers):
+  1. the (file, row group) units of the wanted split are shuffled with a generator seeded by
+     (seed, epoch) and dealt round-robin to `world_size * num_workers` readers;
+  2. each reader streams its units through a shuffle buffer of row references (seeded likewise);
+  3. row data are read one row group at a time and JPEGs decoded in the worker.
+Because the order needs no data, `load_state_dict({"epoch", "position"})` resumes exactly: each worker
+recomputes its order and skips the rows the DataLoader had already yielded, without reading them.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import IterableDataset, get_worker_info
+
+from ..io.images import decode_jpeg, set_threads
+from ..io.shards import read_row_group, row_group_sizes, table_columns
+from ..manifest import MANIFEST_NAME
+
+_ARRAYS = {
+    "history_xy_m": torch.float32,
+    "history_yaw_rad": torch.float32,
+    "history_mask": torch.bool,
+    "history_stamp_ns": torch.int64,
+    "future_xy_m": torch.float32,
+    "future_yaw_rad": torch.float32,
+    "future_mask": torch.bool,
+    "future_stamp_ns": torch.int64,
+    "goal_xy_m": torch.float32,
+    "goal_arrived": torch.bool,
+}
+_IMAGES = [f"obs_jpeg_{k}" for k in range(6)]
+
+
+class ShardDataset(IterableDataset):
+    """Samples of one split as dicts of tensors.
+
+    Args:
+        root: dataset folder holding `_manifest.json` and the shards.
+        split: "train", "val" or "test".
+        shuffle: shuffle units and rows (train); off gives file order.
+        buffer_size: rows held in the shuffle buffer (references only; data are read per row group).
+        seed: base seed; the epoch is mixed in, so each epoch has its own order.
+        decode: decode JPEGs to uint8 tensors [6, 3, H, W] (masked slots are zeros); else raw bytes.
+        rank, world_size: for distributed training, each rank reads a disjoint part.
+        batch_size: the DataLoader's batch size (workers yield whole batches in turn; needed to resume).
+
+    Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg` list of bytes), the arrays of `_ARRAYS`, `key`.
+    """
+
+    def __init__(
+        self,
+        root: Path,
+        split: str = "train",
+        *,
+        shuffle: bool = True,
+        buffer_size: int = 1000,
+        seed: int = 0,
+        decode: bool = True,
+        rank: int = 0,
+        world_size: int = 1,
+        families: tuple[str, ...] | None = None,
+        batch_size: int = 1,
+    ) -> None:
+        super().__init__()
+        self.root = Path(root)
+        manifest = json.loads((self.root / MANIFEST_NAME).read_text())
+        files = [f for f in manifest["files"] if f["split"] == split and (families is None or f["family"] in families)]
+        self.units: list[tuple[str, int, int]] = []  # (file, row group, rows)
+        for f in sorted(files, key=lambda f: f["path"]):
+            for g, n in enumerate(row_group_sizes(self.root / f["path"])):
+                self.units.append((f["path"], g, n))
+        self.split, self.shuffle, self.buffer_size = split, shuffle, buffer_size
+        self.seed, self.decode = seed, decode
+        self.rank, self.world_size = rank, world_size
+        self.batch_size = batch_size  # the DataLoader's, so that resuming can replay its interleaving
+        self.epoch = 0
+        self._start = 0  # global position to resume from, set by load_state_dict
+
+    def __len__(self) -> int:
+        return sum(n for _, _, n in self.units)
+
+    # -- resumable state -------------------------------------------------------------------------
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch, self._start = epoch, 0
+
+    def state_dict(self, position: int) -> dict[str, int]:
+        """State to save: the epoch and how many samples the DataLoader has yielded in it."""
+        return {"epoch": self.epoch, "position": position, "seed": self.seed}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.epoch, self._start, self.seed = state["epoch"], state["position"], state.get("seed", self.seed)
+
+    # -- order ------------------------------------------------------------------------------------
+    def _reader_units(self, reader: int, readers: int) -> list[int]:
+        order = np.arange(len(self.units))
+        if self.shuffle:
+            np.random.default_rng([self.seed, self.epoch]).shuffle(order)
+        return [int(u) for u in order[reader::readers]]
+
+    def _row_order(self, units: list[int], reader: int) -> Iterator[tuple[int, int]]:
+        """(unit, row) references in this reader's order: units in turn through a shuffle buffer."""
+        refs = ((u, r) for u in units for r in range(self.units[u][2]))
+        if not self.shuffle or self.buffer_size <= 1:
+            yield from refs
+            return
+        rng = np.random.default_rng([self.seed, self.epoch, reader, 1])
+        buf: list[tuple[int, int]] = []
+        for ref in refs:
+            if len(buf) < self.buffer_size:
+                buf.append(ref)
+                continue
+            i = int(rng.integers(len(buf)))
+            buf[i], ref = ref, buf[i]
+            yield ref
+        rng.shuffle(buf)
+        yield from buf
+
+    def _reader_lengths(self, readers: int) -> list[int]:
+        return [sum(self.units[u][2] for u in self._reader_units(r, readers)) for r in range(readers)]
+
+    @staticmethod
+    def _skip_counts(lengths: list[int], position: int, batch_size: int = 1) -> list[int]:
+        """Rows each worker had yielded when the DataLoader had returned `position` samples.
+
+        The DataLoader takes one batch (`batch_size` rows, fewer at a worker's end) from each live
+        worker in turn; a worker that runs out drops out of the turn.
+        """
+        skips = [0] * len(lengths)
+        remaining = position
+        live = [i for i, n in enumerate(lengths) if n > 0]
+        while remaining > 0 and live:
+            for i in list(live):
+                take = min(batch_size, lengths[i] - skips[i], remaining)
+                skips[i] += take
+                remaining -= take
+                if lengths[i] - skips[i] == 0:
+                    live.remove(i)
+                if remaining == 0:
+                    break
+        return skips
+
+    # -- iteration --------------------------------------------------------------------------------
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        info = get_worker_info()
+        wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
+        if info is not None:
+            set_threads(0)  # workers are the parallelism; keep OpenCV single-threaded inside them
+            torch.set_num_threads(1)
+        readers = self.world_size * nworkers
+        reader = self.rank * nworkers + wid
+        # The DataLoader interleaves workers of this rank only; position counts this rank's items.
+        local_lengths = self._reader_lengths(readers)[self.rank * nworkers : (self.rank + 1) * nworkers]
+        skip = self._skip_counts(local_lengths, self._start, self.batch_size)[wid]
+        units = self._reader_units(reader, readers)
+        cache: dict[int, tuple[dict[str, Any], int]] = {}  # unit -> (columns, rows still to yield)
+        pending = {u: self.units[u][2] for u in units}
+        for n, (u, r) in enumerate(self._row_order(units, reader)):
+            if n < skip:
+                pending[u] -= 1
+                continue
+            if u not in cache:
+                path, g, _ = self.units[u]
+                cache[u] = (table_columns(read_row_group(self.root / path, g)), pending[u])
+            cols, left = cache[u]
+            item = self._item(cols, r)
+            if left <= 1:
+                del cache[u]  # every row of this row group has been yielded: free it
+            else:
+                cache[u] = (cols, left - 1)
+            yield item
+
+    def _item(self, cols: dict[str, Any], r: int) -> dict[str, Any]:
+        out: dict[str, Any] = {"key": cols["key"][r]}
+        for name, dtype in _ARRAYS.items():
+            out[name] = torch.as_tensor(np.asarray(cols[name][r]), dtype=dtype)
+        jpegs = [cols[name][r] for name in _IMAGES]
+        if not self.decode:
+            out["obs_jpeg"] = jpegs
+            return out
+        h, w = int(cols["image_height"][r]), int(cols["image_width"][r])
+        obs = np.zeros((len(jpegs), 3, h, w), dtype=np.uint8)
+        for k, data in enumerate(jpegs):
+            if data:
+                obs[k] = decode_jpeg(data).transpose(2, 0, 1)
+        out["obs"] = torch.from_numpy(obs)
+        return out

@@ -1,0 +1,285 @@
+"""Validate a folder of shards against its manifest and the sample schema; report every problem.
+
+Per file (parallel over files): sha256 and size against the manifest, Parquet footer (a truncated file
+fails to open), Arrow columns (missing, extra, retyped), row counts, each row against the compiled
+schema validator, NaN/inf in every float column (vectorised), image columns (a present slot must hold
+a JPEG that decodes, a masked slot must be empty), and each row's family/split against its file.
+Across files: duplicate keys, recordings in two splits, and the manifest's counts.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from .engine import run_items
+from .errors import SocnavError
+from .io.images import ImageError, decode_jpeg, looks_like_jpeg
+from .io.shards import SHARD_SUFFIX, open_shard
+from .manifest import MANIFEST_NAME, read_manifest, sha256_file
+from .schemas import arrow_schema, binary_fields, compiled_validator, record_problems
+from .splits import overlapping_recordings
+
+IMAGE_MODES = ("decode", "header", "none")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem: where (shard, key, field) and what."""
+
+    shard: str
+    key: str | None
+    field: str | None
+    message: str
+
+    def __str__(self) -> str:
+        where = self.shard
+        if self.key:
+            where += f" key={self.key}"
+        if self.field:
+            where += f" field={self.field}"
+        return f"{where}: {self.message}"
+
+
+@dataclass
+class FileReport:
+    """What one file contributed: its problems and what the global checks need."""
+
+    path: str
+    problems: list[Problem] = field(default_factory=list)
+    rows: int = 0
+    keys: list[str] = field(default_factory=list)
+    recording_splits: set[tuple[str, str]] = field(default_factory=set)
+    counts: dict[str, Counter] = field(default_factory=dict)
+
+
+@dataclass
+class Report:
+    """The whole validation: every problem, and what was checked."""
+
+    root: str
+    problems: list[Problem]
+    files: int
+    samples: int
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+@dataclass(frozen=True)
+class _FileTask:
+    root: str
+    rel: str
+    schema_name: str
+    expected: dict[str, Any] | None  # the manifest's entry for this file
+    images: str
+
+
+def _float_columns(table: pa.Table) -> list[str]:
+    out = []
+    for name, typ in zip(table.column_names, table.schema.types, strict=True):
+        while pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ):
+            typ = typ.value_type
+        if pa.types.is_floating(typ):
+            out.append(name)
+    return out
+
+
+def _flatten_all(arr: pa.Array) -> tuple[pa.Array, int]:
+    """Fully flattened values of a (nested) list column and the number of values per row (fixed lists)."""
+    per_row = 1
+    while pa.types.is_fixed_size_list(arr.type):
+        per_row *= arr.type.list_size
+        arr = arr.flatten()
+    return arr, per_row
+
+
+def _check_file(task: _FileTask) -> FileReport:
+    rel = task.rel
+    rep = FileReport(rel, counts={k: Counter() for k in ("by_family", "by_dataset", "by_split", "by_tag")})
+    path = Path(task.root) / rel
+    add = rep.problems.append
+    exp = task.expected
+    if exp is not None:
+        size = path.stat().st_size
+        if size != exp["bytes"]:
+            add(Problem(rel, None, None, f"size {size} bytes, manifest says {exp['bytes']} (truncated or rewritten)"))
+        digest = sha256_file(path)
+        if digest != exp["sha256"]:
+            add(Problem(rel, None, None, f"sha256 {digest[:12]}… differs from the manifest's {exp['sha256'][:12]}…"))
+    try:
+        pf = open_shard(path)
+    except SocnavError as exc:
+        add(Problem(rel, None, None, exc.reason))
+        return rep
+    want = arrow_schema(task.schema_name)
+    have = pf.schema_arrow
+    for name in want.names:
+        if name not in have.names:
+            add(Problem(rel, None, name, "column missing"))
+        elif not have.field(name).type.equals(want.field(name).type):
+            add(Problem(rel, None, name, f"type {have.field(name).type}, expected {want.field(name).type}"))
+    for name in have.names:
+        if name not in want.names:
+            add(Problem(rel, None, name, "unexpected column"))
+    if rep.problems and any(p.field for p in rep.problems):
+        return rep  # rows cannot be checked against a schema they do not have
+    parts = Path(rel).parts
+    file_family = parts[-2] if len(parts) >= 2 else None
+    file_split = Path(rel).name.split("-")[0]
+    binary = binary_fields(task.schema_name)
+    validator = compiled_validator(task.schema_name)
+    for g in range(pf.num_row_groups):
+        try:
+            table = pf.read_row_group(g)
+        except (OSError, pa.ArrowException) as exc:
+            add(Problem(rel, None, None, f"row group {g} unreadable: {exc}"))
+            continue
+        _check_rows(task, rel, table, binary, validator, file_family, file_split, rep)
+    if exp is not None and rep.rows != exp["samples"]:
+        add(Problem(rel, None, None, f"{rep.rows} rows, manifest says {exp['samples']}"))
+    return rep
+
+
+def _check_rows(task, rel, table, binary, validator, file_family, file_split, rep: FileReport) -> None:
+    add = rep.problems.append
+    keys = table.column("key").to_pylist()
+    rep.keys.extend(keys)
+    rep.rows += table.num_rows
+    meta = table.drop_columns(binary).to_pylist()
+    for key, rec in zip(keys, meta, strict=True):
+        try:
+            validator(rec)
+        except Exception:
+            for fld, msg in record_problems(task.schema_name, rec):
+                add(Problem(rel, key, fld, msg))
+        if file_family and rec.get("family") != file_family:
+            add(Problem(rel, key, "family", f"'{rec.get('family')}' in a file of family '{file_family}'"))
+        if rec.get("split") != file_split:
+            add(Problem(rel, key, "split", f"'{rec.get('split')}' in a file of split '{file_split}'"))
+        rep.recording_splits.add((str(rec.get("recording_id")), str(rec.get("split"))))
+        for k, col in (("by_family", "family"), ("by_dataset", "dataset"), ("by_split", "split")):
+            rep.counts[k][str(rec.get(col))] += 1
+        rep.counts["by_tag"].update(rec.get("tags") or [])
+    for name in _float_columns(table):
+        values, per_row = _flatten_all(table.column(name).combine_chunks())
+        bad = np.flatnonzero(~pc.is_finite(values).to_numpy(zero_copy_only=False))
+        for row in sorted(set((bad // per_row).tolist())):
+            add(Problem(rel, keys[row], name, "NaN or infinite value"))
+    if task.images == "none":
+        return
+    mask = np.asarray(table.column("history_mask").to_pylist(), dtype=bool) if "history_mask" in table.column_names else None
+    for slot, name in enumerate(binary):
+        col = table.column(name).to_pylist()
+        for row, data in enumerate(col):
+            present = True if mask is None or mask.ndim != 2 else bool(mask[row, slot])
+            if not present:
+                if data:
+                    add(Problem(rel, keys[row], name, "masked slot holds image bytes"))
+                continue
+            if not data:
+                add(Problem(rel, keys[row], name, "image missing for an unmasked slot"))
+            elif task.images == "header" and not looks_like_jpeg(data):
+                add(Problem(rel, keys[row], name, "not a complete JPEG (markers missing)"))
+            elif task.images == "decode":
+                try:
+                    decode_jpeg(data)
+                except ImageError:
+                    add(Problem(rel, keys[row], name, f"JPEG does not decode ({len(data)} bytes)"))
+
+
+def validate(
+    path: Path,
+    *,
+    schema_name: str = "sample.point_goal.v1",
+    images: str = "decode",
+    workers: int = 1,
+    progress: bool = True,
+) -> Report:
+    """Validate a dataset folder (with `_manifest.json`) or a single shard file.
+
+    Args:
+        path: dataset folder or one `.parquet` file (manifest checks are skipped for a lone file).
+        images: "decode" every present image, check JPEG markers only ("header"), or skip ("none").
+        workers: processes checking files in parallel.
+
+    Returns:
+        A `Report` holding every problem found.
+    """
+    path = Path(path)
+    if images not in IMAGE_MODES:
+        raise SocnavError(None, "images", f"'{images}' is not one of {IMAGE_MODES}")
+    problems: list[Problem] = []
+    manifest: dict[str, Any] | None = None
+    if path.is_file():
+        root, rels = path.parent, [path.name]
+    elif path.is_dir():
+        root = path
+        rels = sorted(
+            p.relative_to(root).as_posix()
+            for p in root.rglob(f"*{SHARD_SUFFIX}")
+            if not any(part.startswith(".") for part in p.relative_to(root).parts)
+        )
+        try:
+            manifest = read_manifest(root)
+        except SocnavError as exc:
+            problems.append(Problem(MANIFEST_NAME, None, exc.field, exc.reason))
+    else:
+        raise SocnavError(path, None, "no such file or folder", "give a dataset folder or a .parquet shard")
+    expected: dict[str, dict[str, Any]] = {}
+    if manifest is not None:
+        expected = {f["path"]: f for f in manifest["files"]}
+        schema_name = manifest.get("kind", schema_name)
+        for rel in sorted(set(expected) - set(rels)):
+            problems.append(Problem(rel, None, None, "listed in the manifest but missing on disk"))
+        for rel in sorted(set(rels) - set(expected)):
+            problems.append(Problem(rel, None, None, "on disk but not in the manifest"))
+    tasks = [(rel, _FileTask(str(root), rel, schema_name, expected.get(rel), images)) for rel in rels]
+    reports: list[FileReport] = []
+    for res in run_items(_check_file, tasks, workers=workers, desc="shards", progress=progress):
+        if res.ok:
+            reports.append(res.value)
+        else:
+            problems.append(Problem(res.item_id, None, None, f"could not be checked: {res.message}"))
+    for rep in reports:
+        problems.extend(rep.problems)
+    problems.extend(_global_checks(reports, manifest))
+    return Report(str(path), problems, len(rels), sum(r.rows for r in reports))
+
+
+def _global_checks(reports: list[FileReport], manifest: dict[str, Any] | None) -> list[Problem]:
+    out: list[Problem] = []
+    first: dict[str, str] = {}
+    for rep in reports:
+        for key in rep.keys:
+            if key in first:
+                out.append(Problem(rep.path, key, "key", f"duplicate key (also in {first[key]})"))
+            else:
+                first[key] = rep.path
+    pairs = [p for rep in reports for p in rep.recording_splits]
+    for rec, splits in overlapping_recordings(pairs).items():
+        out.append(Problem("<dataset>", None, "recording_id", f"recording '{rec}' appears in splits {splits}"))
+    if manifest is None:
+        return out
+    for rec, split in sorted(set(pairs)):
+        listed = manifest.get("splits", {}).get(rec)
+        if listed is not None and listed != split:
+            out.append(Problem(MANIFEST_NAME, None, "splits", f"recording '{rec}' listed as {listed} but has {split} rows"))
+    total = sum(r.rows for r in reports)
+    counts = manifest["counts"]
+    if counts["total"] != total:
+        out.append(Problem(MANIFEST_NAME, None, "counts.total", f"manifest says {counts['total']}, shards hold {total}"))
+    for k in ("by_family", "by_dataset", "by_split", "by_tag"):
+        seen: Counter = Counter()
+        for rep in reports:
+            seen.update(rep.counts[k])
+        if k in counts and dict(sorted(seen.items())) != dict(sorted(counts[k].items())):
+            out.append(Problem(MANIFEST_NAME, None, f"counts.{k}", f"manifest says {counts[k]}, shards hold {dict(seen)}"))
+    return out
