@@ -30,6 +30,7 @@ class StageResult:
     counts: dict[str, Any] = field(default_factory=dict)
     summary: str = ""
     manifest: dict[str, Any] = field(default_factory=dict)
+    resumed: int = 0  # items whose finished output an interrupted earlier run left and this run reused
 
 
 def config_hash(cfg: Any) -> str:

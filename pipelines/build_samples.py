@@ -183,7 +183,8 @@ def run(
     shutil.rmtree(staging / "_units")
     write_manifest(staging, manifest)
     commit_output(staging, out_dir)
-    return StageResult(STAGE, out_dir, False, manifest["counts"], _summary(manifest), manifest)
+    resumed = len(entries) - len(todo)
+    return StageResult(STAGE, out_dir, False, manifest["counts"], _summary(manifest), manifest, resumed)
 
 
 def _merge(cfg: Config, entries, infos, units_dir: Path, staging: Path) -> list[dict[str, Any]]:

@@ -37,7 +37,10 @@ class Config:
     )
 
 
-PRESETS = {"default": Config(), "tiny": Config(recordings=2, episodes_per_recording=1, walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0))}
+PRESETS = {
+    "default": Config(),
+    "tiny": Config(recordings=2, episodes_per_recording=1, walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0)),
+}
 
 
 def run(cfg: Config, out_dir: Path, *, overwrite: bool = False, workers: int = 1, progress: bool = True) -> StageResult:

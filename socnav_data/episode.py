@@ -124,7 +124,8 @@ class EpisodeMeta:
             confidence=float(sc["confidence"]),
             checks=tuple(ScaleCheck(**c) for c in sc.get("checks", [])),
         )
-        source = {k: v for k, v in rec["source"].items()}
+        # to_json always writes `files`; drop it again when empty so that meta round-trips exactly.
+        source = {k: v for k, v in rec["source"].items() if not (k == "files" and not v)}
         return EpisodeMeta(
             id=rec["id"],
             family=rec["family"],

@@ -23,8 +23,9 @@ from .errors import SocnavError
 from .io.images import ImageError, decode_jpeg, looks_like_jpeg
 from .io.shards import SHARD_SUFFIX, open_shard
 from .manifest import MANIFEST_NAME, read_manifest, sha256_file
-from .schemas import arrow_schema, binary_fields, compiled_validator, record_problems
+from .schemas import arrow_schema, binary_fields
 from .splits import overlapping_recordings
+from .table_checks import table_checker
 
 IMAGE_MODES = ("decode", "header", "none")
 
@@ -82,25 +83,6 @@ class _FileTask:
     images: str
 
 
-def _float_columns(table: pa.Table) -> list[str]:
-    out = []
-    for name, typ in zip(table.column_names, table.schema.types, strict=True):
-        while pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ):
-            typ = typ.value_type
-        if pa.types.is_floating(typ):
-            out.append(name)
-    return out
-
-
-def _flatten_all(arr: pa.Array) -> tuple[pa.Array, int]:
-    """Fully flattened values of a (nested) list column and the number of values per row (fixed lists)."""
-    per_row = 1
-    while pa.types.is_fixed_size_list(arr.type):
-        per_row *= arr.type.list_size
-        arr = arr.flatten()
-    return arr, per_row
-
-
 def _check_file(task: _FileTask) -> FileReport:
     rel = task.rel
     rep = FileReport(rel, counts={k: Counter() for k in ("by_family", "by_dataset", "by_split", "by_tag")})
@@ -135,44 +117,45 @@ def _check_file(task: _FileTask) -> FileReport:
     file_family = parts[-2] if len(parts) >= 2 else None
     file_split = Path(rel).name.split("-")[0]
     binary = binary_fields(task.schema_name)
-    validator = compiled_validator(task.schema_name)
+    checker = table_checker(task.schema_name)
     for g in range(pf.num_row_groups):
         try:
             table = pf.read_row_group(g)
         except (OSError, pa.ArrowException) as exc:
             add(Problem(rel, None, None, f"row group {g} unreadable: {exc}"))
             continue
-        _check_rows(task, rel, table, binary, validator, file_family, file_split, rep)
+        _check_rows(task, rel, table, binary, checker, file_family, file_split, rep)
     if exp is not None and rep.rows != exp["samples"]:
         add(Problem(rel, None, None, f"{rep.rows} rows, manifest says {exp['samples']}"))
     return rep
 
 
-def _check_rows(task, rel, table, binary, validator, file_family, file_split, rep: FileReport) -> None:
+def _count(table: pa.Table, column: str) -> Counter:
+    col = table.column(column).combine_chunks()
+    if pa.types.is_list(col.type):
+        col = pc.list_flatten(col)
+    return Counter({str(v["values"]): int(v["counts"]) for v in pc.value_counts(col).to_pylist()})
+
+
+def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep: FileReport) -> None:
+    """Vectorised checks of one row group; per-row work only for rows that fail."""
     add = rep.problems.append
     keys = table.column("key").to_pylist()
     rep.keys.extend(keys)
     rep.rows += table.num_rows
-    meta = table.drop_columns(binary).to_pylist()
-    for key, rec in zip(keys, meta, strict=True):
-        try:
-            validator(rec)
-        except Exception:
-            for fld, msg in record_problems(task.schema_name, rec):
-                add(Problem(rel, key, fld, msg))
-        if file_family and rec.get("family") != file_family:
-            add(Problem(rel, key, "family", f"'{rec.get('family')}' in a file of family '{file_family}'"))
-        if rec.get("split") != file_split:
-            add(Problem(rel, key, "split", f"'{rec.get('split')}' in a file of split '{file_split}'"))
-        rep.recording_splits.add((str(rec.get("recording_id")), str(rec.get("split"))))
-        for k, col in (("by_family", "family"), ("by_dataset", "dataset"), ("by_split", "split")):
-            rep.counts[k][str(rec.get(col))] += 1
-        rep.counts["by_tag"].update(rec.get("tags") or [])
-    for name in _float_columns(table):
-        values, per_row = _flatten_all(table.column(name).combine_chunks())
-        bad = np.flatnonzero(~pc.is_finite(values).to_numpy(zero_copy_only=False))
-        for row in sorted(set((bad // per_row).tolist())):
-            add(Problem(rel, keys[row], name, "NaN or infinite value"))
+    for v in checker(table):
+        for row in v.rows:
+            add(Problem(rel, keys[int(row)], v.field, v.message))
+    for column, expected in (("family", file_family), ("split", file_split)):
+        if expected is None:
+            continue
+        col = table.column(column)
+        for row in np.flatnonzero(pc.fill_null(pc.not_equal(col, expected), True).to_numpy(zero_copy_only=False)):
+            add(Problem(rel, keys[int(row)], column, f"'{col[int(row)].as_py()}' in a file of {column} '{expected}'"))
+    pairs = table.select(["recording_id", "split"]).group_by(["recording_id", "split"]).aggregate([])
+    rep.recording_splits.update(zip(pairs.column("recording_id").to_pylist(), pairs.column("split").to_pylist(), strict=True))
+    for k, col in (("by_family", "family"), ("by_dataset", "dataset"), ("by_split", "split"), ("by_tag", "tags")):
+        rep.counts[k].update(_count(table, col))
     if task.images == "none":
         return
     mask = np.asarray(table.column("history_mask").to_pylist(), dtype=bool) if "history_mask" in table.column_names else None

@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from ..errors import ShardError
 from ..manifest import sha256_file
 from ..schemas import arrow_schema, binary_fields, record_problems
+from ..table_checks import table_checker
 
 SHARD_SUFFIX = ".parquet"
 
@@ -68,15 +69,29 @@ def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_
         raise ShardError(path, None, f"cannot write shard: {exc}") from exc
 
 
-def check_row(schema_name: str, rec: dict[str, Any], binary: list[str]) -> list[tuple[str, str]]:
-    """Problems of one row before writing: schema (without bytes) and non-finite numbers."""
-    meta = {k: v for k, v in rec.items() if k not in binary}
-    problems = record_problems(schema_name, meta)
-    for k, v in meta.items():
-        flat = np.asarray(v, dtype=object).ravel() if isinstance(v, list) else [v]
-        if any(isinstance(x, float) and not np.isfinite(x) for x in flat):
-            problems.append((k, "non-finite value"))
-    return problems
+def rows_to_table(rows: list[dict[str, Any]], schema_name: str) -> pa.Table:
+    """Convert rows to an Arrow table of the schema and check every value (vectorised).
+
+    Raises `ShardError` naming the key and fields of each bad row: the stage built an invalid row.
+    """
+    try:
+        table = pa.Table.from_pylist(rows, schema=arrow_schema(schema_name))
+    except (pa.ArrowException, TypeError, ValueError, OverflowError) as exc:
+        # A wrong type or list size: find the rows with the detailed per-row validator.
+        binary = set(binary_fields(schema_name))
+        bad = []
+        for rec in rows:
+            problems = record_problems(schema_name, {k: v for k, v in rec.items() if k not in binary})
+            bad.extend(f"row {rec.get('key')} [{f}]: {m}" for f, m in problems)
+        raise ShardError(None, None, "; ".join(bad) or f"rows do not convert to {schema_name}: {exc}",
+                         "the stage built an invalid row; please report it") from exc
+    violations = table_checker(schema_name)(table)
+    if violations:
+        keys = table.column("key").to_pylist()
+        detail = "; ".join(f"row {keys[int(v.rows[0])]} [{v.field}]: {v.message}" for v in violations)
+        raise ShardError(None, ", ".join(v.field for v in violations), detail,
+                         "the stage built an invalid row; please report it")
+    return table
 
 
 class ShardWriter:
@@ -103,16 +118,13 @@ class ShardWriter:
         self.schema = arrow_schema(schema_name)
         self.rows_per_file, self.row_group_rows = rows_per_file, row_group_rows
         self.validate = validate
-        self._binary = binary_fields(schema_name)
         self._rows: list[dict[str, Any]] = []
         self._tables: list[pa.Table] = []
         self._buffered = 0
         self.files: list[ShardFile] = []
 
     def write(self, rec: dict[str, Any]) -> None:
-        """Check and buffer one row."""
-        if self.validate:
-            raise_row_problems(self.schema_name, rec, self._binary)
+        """Buffer one row (checked with its row group)."""
         self._rows.append(rec)
         if len(self._rows) >= self.row_group_rows:
             self._rows_to_table()
@@ -130,7 +142,11 @@ class ShardWriter:
     def _rows_to_table(self) -> None:
         if self._rows:
             rows, self._rows = self._rows, []
-            self.write_table(pa.Table.from_pylist(rows, schema=self.schema))
+            if self.validate:
+                table = rows_to_table(rows, self.schema_name)
+            else:
+                table = pa.Table.from_pylist(rows, schema=self.schema)
+            self.write_table(table)
 
     def _flush(self, n: int) -> None:
         if self._buffered == 0:
@@ -153,18 +169,6 @@ class ShardWriter:
         return self.files
 
 
-def raise_row_problems(schema_name: str, rec: dict[str, Any], binary: list[str]) -> None:
-    """Raise `ShardError` naming the key and every bad field of a row about to be written."""
-    problems = check_row(schema_name, rec, binary)
-    if problems:
-        raise ShardError(
-            f"row {rec.get('key')}",
-            ", ".join(f for f, _ in problems),
-            "; ".join(f"{f}: {m}" for f, m in problems),
-            "the stage built an invalid row; please report it",
-        )
-
-
 def write_rows_streaming(
     path: Path, rows: Iterator[dict[str, Any]], schema_name: str, row_group_rows: int = 100
 ) -> int:
@@ -173,7 +177,6 @@ def write_rows_streaming(
     Written to a temporary name and renamed. Returns the number of rows written.
     """
     schema = arrow_schema(schema_name)
-    binary = binary_fields(schema_name)
     tmp = path.with_name(f".{path.name}.tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
     n = 0
@@ -181,13 +184,12 @@ def write_rows_streaming(
         with pq.ParquetWriter(tmp, schema, **_write_options(schema_name)) as writer:
             batch: list[dict[str, Any]] = []
             for rec in rows:
-                raise_row_problems(schema_name, rec, binary)
                 batch.append(rec)
                 if len(batch) >= row_group_rows:
-                    writer.write_table(pa.Table.from_pylist(batch, schema=schema))
+                    writer.write_table(rows_to_table(batch, schema_name))
                     n, batch = n + len(batch), []
             if batch:
-                writer.write_table(pa.Table.from_pylist(batch, schema=schema))
+                writer.write_table(rows_to_table(batch, schema_name))
                 n += len(batch)
         os.replace(tmp, path)
     except (OSError, pa.ArrowException) as exc:

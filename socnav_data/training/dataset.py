@@ -180,7 +180,7 @@ class ShardDataset(IterableDataset):
     def _item(self, cols: dict[str, Any], r: int) -> dict[str, Any]:
         out: dict[str, Any] = {"key": cols["key"][r]}
         for name, dtype in _ARRAYS.items():
-            out[name] = torch.as_tensor(np.asarray(cols[name][r]), dtype=dtype)
+            out[name] = torch.tensor(cols[name][r], dtype=dtype)  # a copy: row-group arrays are read-only
         jpegs = [cols[name][r] for name in _IMAGES]
         if not self.decode:
             out["obs_jpeg"] = jpegs

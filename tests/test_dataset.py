@@ -1,0 +1,385 @@
+"""ShardDataset: one epoch is every key once, order is a pure function of (seed, epoch, layout), resume
+is exact, ranks are disjoint, and items hold what the shards hold.
+
+The fixture is a real dataset built by `build_samples` (preset `small`: 40 rows per file, 10 per row
+group) from five synthetic episodes, one of them short, so that the last row group is partial and the
+two DataLoader workers get streams of unequal length (one worker runs dry before the other).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections import Counter
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from torch.utils.data import DataLoader, get_worker_info
+
+from pipelines import build_samples
+from socnav_data.io.images import decode_jpeg
+from socnav_data.manifest import MANIFEST_NAME
+from socnav_data.splits import SplitSpec
+from socnav_data.synthetic import WalkSpec, make_episode
+from socnav_data.training.dataset import ShardDataset
+
+# The library turns read-only Arrow buffers into tensors (see the report on `_item`); not under test here.
+pytestmark = pytest.mark.filterwarnings("ignore:The given NumPy array is not writable:UserWarning")
+
+WALK = WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0)
+SHORT = WalkSpec(duration_s=10.0, stop_at_s=3.0, turn_at_s=5.0)
+BATCH = 4
+WORKERS = 2
+HISTORY, FUTURE = 6, 5
+
+
+@dataclass(frozen=True)
+class Stored:
+    """The train split as written, read with pyarrow directly (not through the code under test)."""
+
+    order: list[str]  # keys in file order (files sorted by path, rows in order)
+    rows: dict[str, dict]  # key -> row
+    unit_of: dict[str, tuple[str, int]]  # key -> (file, row group)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("shard_dataset")
+    episodes = base / "episodes"
+    for i in range(4):
+        make_episode(episodes, f"walk{i}", seed=10 + i, spec=WALK, recording_id=f"rec{i}")
+    make_episode(episodes, "walk4", seed=14, spec=SHORT, recording_id="rec4")
+    cfg = replace(build_samples.PRESETS["small"], splits=SplitSpec(1.0, 0.0, 0.0))
+    out = base / "samples"
+    build_samples.run(cfg, [episodes], out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def stored(root) -> Stored:
+    manifest = json.loads((root / MANIFEST_NAME).read_text())
+    files = sorted(f["path"] for f in manifest["files"])
+    assert {f["split"] for f in manifest["files"]} == {"train"}
+    order: list[str] = []
+    rows: dict[str, dict] = {}
+    unit_of: dict[str, tuple[str, int]] = {}
+    for path in files:
+        pf = pq.ParquetFile(root / path)
+        for g in range(pf.num_row_groups):
+            for row in pf.read_row_group(g).to_pylist():
+                order.append(row["key"])
+                rows[row["key"]] = row
+                unit_of[row["key"]] = (path, g)
+    # The fixture must exercise what the tests rely on: several files, several row groups per file,
+    # a partial last row group, masked history slots.
+    assert len(files) >= 3
+    sizes = Counter(unit_of.values())
+    assert len(sizes) >= 8 and len(set(sizes.values())) >= 2
+    assert len(order) == len(set(order)) == manifest["counts"]["total"]
+    assert any(not all(r["history_mask"]) for r in rows.values())
+    return Stored(order, rows, unit_of)
+
+
+def _keys(ds) -> list[str]:
+    return [item["key"] for item in ds]
+
+
+def _collate_keys(batch):
+    """(worker id, keys): keys stay a list; the worker id shows the DataLoader's interleaving."""
+    info = get_worker_info()
+    wid = info.id if info is not None else -1
+    if isinstance(batch, dict):  # batch_size=None: one sample
+        return wid, [batch["key"]]
+    return wid, [item["key"] for item in batch]
+
+
+def _loader_batches(ds, num_workers: int, batch_size: int | None = BATCH) -> list[tuple[int, list[str]]]:
+    return list(DataLoader(ds, batch_size=batch_size, num_workers=num_workers, collate_fn=_collate_keys))
+
+
+def _flat(batches) -> list[str]:
+    return [k for _, keys in batches for k in keys]
+
+
+def _interleave(lengths: list[int], batch_size: int) -> list[int]:
+    """Brute force of the DataLoader over an IterableDataset: worker id of every sample it returns.
+
+    Each worker's stream is cut into batches (the last one short); the DataLoader asks the workers in
+    a fixed cycle and drops a worker from the cycle when asking it gives nothing (StopIteration).
+    """
+    streams = [iter([list(range(n))[i : i + batch_size] for i in range(0, n, batch_size)]) for n in lengths]
+    live = list(range(len(lengths)))
+    out: list[int] = []
+    for w in itertools.cycle(range(len(lengths))):
+        if not live:
+            break
+        if w not in live:
+            continue
+        batch = next(streams[w], None)
+        if batch is None:
+            live.remove(w)
+            continue
+        out.extend([w] * len(batch))
+    return out
+
+
+# -- 1. one epoch, item layout -----------------------------------------------------------------------
+
+
+def test_unshuffled_epoch_is_every_key_once_in_file_order_with_documented_layout(root, stored):
+    ds = ShardDataset(root, shuffle=False)
+    assert len(ds) == len(stored.order)
+    items = list(ds)
+    keys = [it["key"] for it in items]
+    assert keys == stored.order  # every key exactly once, in file order
+    masked_slots = 0
+    for it in items:
+        row = stored.rows[it["key"]]
+        h, w = row["image_height"], row["image_width"]
+        assert isinstance(it["key"], str)
+        assert it["obs"].dtype == torch.uint8 and tuple(it["obs"].shape) == (HISTORY, 3, h, w)
+        for name, shape, dtype in [
+            ("history_xy_m", (HISTORY, 2), torch.float32),
+            ("history_yaw_rad", (HISTORY,), torch.float32),
+            ("history_mask", (HISTORY,), torch.bool),
+            ("history_stamp_ns", (HISTORY,), torch.int64),
+            ("future_xy_m", (FUTURE, 2), torch.float32),
+            ("future_yaw_rad", (FUTURE,), torch.float32),
+            ("future_mask", (FUTURE,), torch.bool),
+            ("future_stamp_ns", (FUTURE,), torch.int64),
+            ("goal_xy_m", (2,), torch.float32),
+            ("goal_arrived", (), torch.bool),
+        ]:
+            assert it[name].dtype == dtype, name
+            assert tuple(it[name].shape) == shape, name
+            expected = np.asarray(row[name])
+            if dtype == torch.float32:
+                np.testing.assert_allclose(it[name].numpy(), expected.astype(np.float32), rtol=0, atol=0)
+            else:
+                np.testing.assert_array_equal(it[name].numpy(), expected, err_msg=name)
+        for s in range(HISTORY):
+            img = it["obs"][s]
+            if it["history_mask"][s]:
+                assert img.any(), (it["key"], s)
+                expected = decode_jpeg(row[f"obs_jpeg_{s}"]).transpose(2, 0, 1)
+                np.testing.assert_array_equal(img.numpy(), expected)
+            else:
+                assert not img.any(), (it["key"], s)
+                masked_slots += 1
+    assert masked_slots > 0
+
+
+# -- 2. shuffle ------------------------------------------------------------------------------------
+
+
+def test_shuffled_epoch_is_a_permutation_fixed_by_seed_and_epoch(root, stored):
+    kw = dict(shuffle=True, seed=7, buffer_size=16, decode=False)
+    ds = ShardDataset(root, **kw)
+    first = _keys(ds)
+    assert sorted(first) == sorted(stored.order) and len(first) == len(set(first))
+    assert first != stored.order
+    # Rows are mixed across row groups, not only whole row groups reordered.
+    units = [stored.unit_of[k] for k in first]
+    runs = 1 + sum(a != b for a, b in zip(units, units[1:]))
+    assert runs > len(set(units))
+
+    assert _keys(ds) == first  # iterating again, same epoch
+    assert _keys(ShardDataset(root, **kw)) == first  # a fresh dataset, same seed and epoch
+
+    ds.set_epoch(1)
+    second = _keys(ds)
+    assert sorted(second) == sorted(stored.order) and len(second) == len(set(second))
+    assert second != first
+    fresh = ShardDataset(root, **kw)
+    fresh.set_epoch(1)
+    assert _keys(fresh) == second
+
+    assert _keys(ShardDataset(root, **{**kw, "seed": 8})) != first
+
+
+def test_state_dict_restores_seed_and_epoch_and_set_epoch_clears_position(root, stored):
+    ds = ShardDataset(root, shuffle=True, seed=5, buffer_size=16, decode=False)
+    ds.set_epoch(2)
+    order = _keys(ds)
+    other = ShardDataset(root, shuffle=True, seed=0, buffer_size=16, decode=False)
+    other.load_state_dict(json.loads(json.dumps(ds.state_dict(0))))  # as through a checkpoint
+    assert _keys(other) == order
+    other.load_state_dict(ds.state_dict(10))
+    assert _keys(other) == order[10:]
+    other.set_epoch(2)  # a new (here: the same) epoch starts from its beginning
+    assert _keys(other) == order
+
+
+def test_empty_selection_yields_nothing(root):
+    for ds in (ShardDataset(root, "val"), ShardDataset(root, families=("video",))):
+        assert len(ds) == 0
+        assert list(ds) == []
+        assert _loader_batches(ds, WORKERS) == []
+
+
+# -- 3. DataLoader workers ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shuffle", [False, True])
+@pytest.mark.parametrize("batch_size", [None, BATCH])
+def test_dataloader_workers_yield_every_key_once(root, stored, shuffle, batch_size):
+    ds = ShardDataset(root, shuffle=shuffle, seed=3, buffer_size=16, decode=False, batch_size=batch_size or 1)
+    batches = _loader_batches(ds, WORKERS, batch_size)
+    keys = _flat(batches)
+    assert len(keys) == len(set(keys)) == len(stored.order)
+    assert set(keys) == set(stored.order)
+    per_worker = Counter(w for w, ks in batches for _ in ks)
+    assert set(per_worker) == set(range(WORKERS))
+    # The DataLoader interleaves the workers as the resume model (`_skip_counts`) assumes.
+    lengths = ds._reader_lengths(WORKERS)
+    assert [per_worker[w] for w in range(WORKERS)] == lengths
+    assert [w for w, ks in batches for _ in ks] == _interleave(lengths, batch_size or 1)
+    assert all(len(ks) <= (batch_size or 1) for _, ks in batches)
+
+
+def test_dataloader_default_collate_batches_decoded_items(root, stored):
+    ds = ShardDataset(root, shuffle=True, seed=3, buffer_size=16, batch_size=BATCH)
+    keys: list[str] = []
+    for batch in DataLoader(ds, batch_size=BATCH, num_workers=WORKERS):
+        n = len(batch["key"])
+        assert 1 <= n <= BATCH and all(isinstance(k, str) for k in batch["key"])
+        row = stored.rows[batch["key"][0]]
+        assert batch["obs"].dtype == torch.uint8
+        assert tuple(batch["obs"].shape) == (n, HISTORY, 3, row["image_height"], row["image_width"])
+        assert tuple(batch["history_xy_m"].shape) == (n, HISTORY, 2)
+        assert tuple(batch["future_xy_m"].shape) == (n, FUTURE, 2)
+        assert tuple(batch["goal_xy_m"].shape) == (n, 2)
+        assert batch["history_mask"].dtype == torch.bool and batch["future_mask"].dtype == torch.bool
+        # masked observation slots are zero images, the others are not
+        mask = batch["history_mask"]
+        filled = batch["obs"].flatten(2).amax(dim=2) > 0
+        assert torch.equal(filled, mask)
+        keys.extend(batch["key"])
+    assert sorted(keys) == sorted(stored.order) and len(keys) == len(set(keys))
+
+
+# -- 4. resume ---------------------------------------------------------------------------------------
+
+
+def _resume_cases(root, num_workers: int, shuffle: bool):
+    """The uninterrupted run's batches and, for every k, (position, expected rest, resumed rest, aligned).
+
+    `aligned`: the worker that serves the uninterrupted run's next batch is the lowest-numbered worker
+    that still has rows, i.e. the one a fresh DataLoader asks first.
+    """
+    kw = dict(shuffle=shuffle, seed=1, buffer_size=16, decode=False, batch_size=BATCH)
+    ds = ShardDataset(root, **kw)
+    full = _loader_batches(ds, num_workers)
+    for k in range(len(full) + 1):
+        position = sum(len(keys) for _, keys in full[:k])
+        state = json.loads(json.dumps(ds.state_dict(position)))
+        fresh = ShardDataset(root, **kw)
+        fresh.load_state_dict(state)
+        rest = _flat(_loader_batches(fresh, num_workers))
+        aligned = k == len(full) or full[k][0] == min(w for w, _ in full[k:])
+        yield k, full, _flat(full[k:]), rest, aligned
+
+
+@pytest.mark.parametrize("shuffle", [True, False])
+@pytest.mark.parametrize("num_workers", [0, WORKERS])
+def test_resume_continues_the_uninterrupted_run(root, stored, num_workers, shuffle):
+    wrong_order, wrong_rows, crossed = [], [], False
+    for k, full, expected, rest, aligned in _resume_cases(root, num_workers, shuffle):
+        if k == 0:
+            assert sorted(expected) == sorted(stored.order)
+            if num_workers:
+                # unequal streams: one worker runs dry while the other still has batches
+                counts = Counter(w for w, _ in full)
+                assert len(set(counts.values())) > 1
+        if sorted(rest) != sorted(expected):
+            wrong_rows.append(k)
+        if aligned and rest != expected:
+            wrong_order.append(k)
+        if aligned and num_workers and 0 < k < len(full) and len({w for w, _ in full[k:]}) == 1:
+            crossed = True  # resumed after a worker's stream had ended
+    assert not wrong_rows, f"resuming after these k batches gives other rows than the rest of the epoch: {wrong_rows}"
+    assert not wrong_order, f"resuming after these k batches gives another order: {wrong_order}"
+    assert crossed or not num_workers
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="ShardDataset resume bug: a fresh DataLoader always asks worker 0 first, but after an odd number "
+    "of batches the interrupted run's next batch comes from worker 1; same rows, batches swapped pairwise",
+)
+def test_resume_order_when_the_next_batch_is_not_from_worker_0(root):
+    misaligned = [(k, rest == expected) for k, _, expected, rest, aligned in _resume_cases(root, WORKERS, True)
+                  if not aligned]
+    assert misaligned  # the case exists in this fixture
+    assert all(ok for _, ok in misaligned), f"wrong order after k = {[k for k, ok in misaligned if not ok]}"
+
+
+# -- 5. distributed ranks ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("num_workers", [0, WORKERS])
+def test_ranks_are_disjoint_and_cover_the_split(root, stored, num_workers):
+    per_rank = []
+    for rank in range(2):
+        ds = ShardDataset(root, shuffle=True, seed=4, buffer_size=16, decode=False, rank=rank, world_size=2)
+        keys = _flat(_loader_batches(ds, num_workers)) if num_workers else _keys(ds)
+        assert keys and len(keys) == len(set(keys))
+        per_rank.append(set(keys))
+    assert not per_rank[0] & per_rank[1]
+    assert per_rank[0] | per_rank[1] == set(stored.order)
+
+
+# -- 6. skip counts ----------------------------------------------------------------------------------
+
+
+def _brute_skips(lengths: list[int], position: int, batch_size: int) -> list[int]:
+    seen = Counter(_interleave(lengths, batch_size)[:position])
+    return [seen[w] for w in range(len(lengths))]
+
+
+def test_skip_counts_match_a_simulated_interleaving():
+    cases = [
+        ([47, 40], 4), ([40, 40], 4), ([10, 0, 7], 3), ([0, 0], 2), ([5], 1), ([1, 9, 1, 9], 2),
+        ([3, 3, 3], 5), ([12, 5, 0, 8], 4),
+    ]
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        workers = int(rng.integers(1, 6))
+        cases.append(([int(n) for n in rng.integers(0, 30, workers)], int(rng.integers(1, 7))))
+    for lengths, b in cases:
+        total = sum(lengths)
+        for position in range(total + 3):
+            got = ShardDataset._skip_counts(lengths, position, b)
+            want = _brute_skips(lengths, position, b)
+            assert got == want, (lengths, b, position)
+        assert ShardDataset._skip_counts(lengths, total + 5, b) == lengths
+
+
+def test_interleave_model_sanity():
+    # The brute force itself: two workers, batches of 2, the second runs dry first.
+    assert _interleave([5, 2], 2) == [0, 0, 1, 1, 0, 0, 0]
+    assert _interleave([0, 3], 4) == [1, 1, 1]
+    assert _interleave([7, 0, 9], 3) == [0, 0, 0, 2, 2, 2, 0, 0, 0, 2, 2, 2, 0, 2, 2, 2]
+
+
+# -- 7. raw bytes ------------------------------------------------------------------------------------
+
+
+def test_decode_false_returns_the_stored_jpeg_bytes(root, stored):
+    items = list(ShardDataset(root, shuffle=True, seed=2, decode=False))
+    assert sorted(it["key"] for it in items) == sorted(stored.order)
+    empty = 0
+    for it in items:
+        row = stored.rows[it["key"]]
+        assert "obs" not in it
+        assert len(it["obs_jpeg"]) == HISTORY
+        for s, data in enumerate(it["obs_jpeg"]):
+            assert isinstance(data, bytes)
+            assert data == row[f"obs_jpeg_{s}"]
+            assert bool(data) == bool(it["history_mask"][s])
+            empty += not data
+    assert empty > 0

@@ -1,0 +1,30 @@
+"""The executor: order, failure isolation, process pool."""
+
+import pytest
+
+from socnav_data.engine import run_items
+from socnav_data.errors import ConfigError, EpisodeError
+
+
+def _work(x: int) -> int:
+    if x == 3:
+        raise EpisodeError(f"item{x}", "poses", "broken on purpose")
+    if x == 5:
+        raise ZeroDivisionError("boom")
+    return x * x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_failures_are_recorded_and_the_rest_goes_on(workers):
+    items = [(f"i{x}", x) for x in range(8)]
+    res = list(run_items(_work, items, workers=workers, progress=False))
+    assert [r.item_id for r in res] == [f"i{x}" for x in range(8)]
+    assert [r.value for r in res if r.ok] == [0, 1, 4, 16, 36, 49]
+    bad = {r.item_id: r for r in res if not r.ok}
+    assert bad["i3"].code == "bad_episode" and "item3 [poses]: broken on purpose" in bad["i3"].message
+    assert bad["i5"].code == "unexpected_error" and "ZeroDivisionError" in bad["i5"].message
+
+
+def test_unknown_engine_is_a_config_error():
+    with pytest.raises(ConfigError, match="unknown engine"):
+        list(run_items(_work, [("a", 1)], engine="spark"))
