@@ -93,10 +93,9 @@ def _compile(prop: dict[str, Any], where: str) -> Check:
                         bad = _mask_indices(fn(lengths, prop[key]))
                         if bad.size:
                             out.append((bad, f"has {'fewer' if key == 'minItems' else 'more'} than {prop[key]} items"))
-                parents = pc.list_parent_indices(arr).to_numpy(zero_copy_only=False)
-            else:
-                parents = np.repeat(np.arange(len(arr)), arr.type.list_size)
             if item_check is not None:
+                # flatten() skips null rows; list_parent_indices skips them alike, so indices map back.
+                parents = pc.list_parent_indices(arr).to_numpy(zero_copy_only=False)
                 child = arr.flatten()
                 for idx, text in item_check(child):
                     text = text if text.startswith("an item") else f"an item is {text}"

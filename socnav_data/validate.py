@@ -56,7 +56,7 @@ class FileReport:
     problems: list[Problem] = field(default_factory=list)
     rows: int = 0
     keys: list[str] = field(default_factory=list)
-    recording_splits: set[tuple[str, str]] = field(default_factory=set)
+    recording_splits: dict[tuple[str, str], str] = field(default_factory=dict)  # (recording, split) -> first key
     counts: dict[str, Counter] = field(default_factory=dict)
 
 
@@ -103,16 +103,20 @@ def _check_file(task: _FileTask) -> FileReport:
         return rep
     want = arrow_schema(task.schema_name)
     have = pf.schema_arrow
+    usable: list[str] = []  # columns present with the right type: these are still checked
     for name in want.names:
         if name not in have.names:
             add(Problem(rel, None, name, "column missing"))
         elif not have.field(name).type.equals(want.field(name).type):
             add(Problem(rel, None, name, f"type {have.field(name).type}, expected {want.field(name).type}"))
+        elif have.field(name).nullable and not want.field(name).nullable:
+            add(Problem(rel, None, name, "nullable column, expected not null"))
+            usable.append(name)
+        else:
+            usable.append(name)
     for name in have.names:
         if name not in want.names:
             add(Problem(rel, None, name, "unexpected column"))
-    if rep.problems and any(p.field for p in rep.problems):
-        return rep  # rows cannot be checked against a schema they do not have
     parts = Path(rel).parts
     file_family = parts[-2] if len(parts) >= 2 else None
     file_split = Path(rel).name.split("-")[0]
@@ -120,7 +124,7 @@ def _check_file(task: _FileTask) -> FileReport:
     checker = table_checker(task.schema_name)
     for g in range(pf.num_row_groups):
         try:
-            table = pf.read_row_group(g)
+            table = pf.read_row_group(g, columns=usable)
         except (OSError, pa.ArrowException) as exc:
             add(Problem(rel, None, None, f"row group {g} unreadable: {exc}"))
             continue
@@ -138,28 +142,43 @@ def _count(table: pa.Table, column: str) -> Counter:
 
 
 def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep: FileReport) -> None:
-    """Vectorised checks of one row group; per-row work only for rows that fail."""
+    """Vectorised checks of one row group; per-row work only for rows that fail.
+
+    Only the columns of `table` are checked (a missing or retyped column is reported by the caller).
+    """
     add = rep.problems.append
-    keys = table.column("key").to_pylist()
-    rep.keys.extend(keys)
+    names = set(table.column_names)
+    keys = table.column("key").to_pylist() if "key" in names else [None] * table.num_rows
+    if "key" in names:
+        rep.keys.extend(keys)
     rep.rows += table.num_rows
     for v in checker(table):
         for row in v.rows:
             add(Problem(rel, keys[int(row)], v.field, v.message))
     for column, expected in (("family", file_family), ("split", file_split)):
-        if expected is None:
+        if expected is None or column not in names:
             continue
         col = table.column(column)
         for row in np.flatnonzero(pc.fill_null(pc.not_equal(col, expected), True).to_numpy(zero_copy_only=False)):
             add(Problem(rel, keys[int(row)], column, f"'{col[int(row)].as_py()}' in a file of {column} '{expected}'"))
-    pairs = table.select(["recording_id", "split"]).group_by(["recording_id", "split"]).aggregate([])
-    rep.recording_splits.update(zip(pairs.column("recording_id").to_pylist(), pairs.column("split").to_pylist(), strict=True))
+    if {"recording_id", "split", "key"} <= names:
+        sub = table.select(["recording_id", "split", "key"])
+        pairs = sub.group_by(["recording_id", "split"]).aggregate([("key", "min")])
+        for rec, split, key in zip(*(pairs.column(c).to_pylist() for c in ("recording_id", "split", "key_min")), strict=True):
+            prev = rep.recording_splits.get((rec, split))
+            rep.recording_splits[(rec, split)] = key if prev is None else min(prev, key)
     for k, col in (("by_family", "family"), ("by_dataset", "dataset"), ("by_split", "split"), ("by_tag", "tags")):
-        rep.counts[k].update(_count(table, col))
+        if col in names:
+            rep.counts[k].update(_count(table, col))
     if task.images == "none":
         return
-    mask = np.asarray(table.column("history_mask").to_pylist(), dtype=bool) if "history_mask" in table.column_names else None
-    for slot, name in enumerate(binary):
+    slots = [b for b in binary if b in names]
+    mask = np.asarray(table.column("history_mask").to_pylist(), dtype=bool) if "history_mask" in names else None
+    size = None
+    if {"image_width", "image_height"} <= names:
+        size = list(zip(table.column("image_height").to_pylist(), table.column("image_width").to_pylist(), strict=True))
+    for name in slots:
+        slot = binary.index(name)
         col = table.column(name).to_pylist()
         for row, data in enumerate(col):
             present = True if mask is None or mask.ndim != 2 else bool(mask[row, slot])
@@ -173,9 +192,13 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
                 add(Problem(rel, keys[row], name, "not a complete JPEG (markers missing)"))
             elif task.images == "decode":
                 try:
-                    decode_jpeg(data)
+                    img = decode_jpeg(data)
                 except ImageError:
                     add(Problem(rel, keys[row], name, f"JPEG does not decode ({len(data)} bytes)"))
+                    continue
+                if size is not None and img.shape[:2] != tuple(size[row]):
+                    add(Problem(rel, keys[row], name,
+                                f"image is {img.shape[1]}x{img.shape[0]}, row says {size[row][1]}x{size[row][0]}"))
 
 
 def validate(
@@ -247,14 +270,19 @@ def _global_checks(reports: list[FileReport], manifest: dict[str, Any] | None) -
             else:
                 first[key] = rep.path
     pairs = [p for rep in reports for p in rep.recording_splits]
+    listed = (manifest or {}).get("splits", {})
     for rec, splits in overlapping_recordings(pairs).items():
-        out.append(Problem("<dataset>", None, "recording_id", f"recording '{rec}' appears in splits {splits}"))
+        # Name every file holding the recording in a split other than the manifest's (all, if unlisted).
+        for rep in reports:
+            for (r, split), key in sorted(rep.recording_splits.items()):
+                if r == rec and split != listed.get(rec):
+                    out.append(Problem(rep.path, key, "recording_id",
+                                       f"recording '{rec}' appears in splits {splits}; this file holds it as {split}"))
     if manifest is None:
         return out
     for rec, split in sorted(set(pairs)):
-        listed = manifest.get("splits", {}).get(rec)
-        if listed is not None and listed != split:
-            out.append(Problem(MANIFEST_NAME, None, "splits", f"recording '{rec}' listed as {listed} but has {split} rows"))
+        if rec in listed and listed[rec] != split:
+            out.append(Problem(MANIFEST_NAME, None, "splits", f"recording '{rec}' listed as {listed[rec]} but has {split} rows"))
     total = sum(r.rows for r in reports)
     counts = manifest["counts"]
     if counts["total"] != total:

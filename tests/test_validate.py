@@ -524,3 +524,60 @@ def test_every_problem_is_reported_in_one_run(ds: Path, capsys) -> None:
     assert lines[:2] == [str(p) for p in problems[:2]]
     assert lines[2] == f"... and {len(problems) - 2} more problem(s)"
     assert f"problems={len(problems)} " in lines[-1]
+
+
+# ------------------------------------------------------------------ regressions found in review
+
+
+def test_nan_after_a_null_row_names_the_right_key(ds):
+    """flatten() skips null rows; the row a bad value belongs to must still be the right one."""
+    t = read_shard(ds, VAL)
+    fields = [f.with_nullable(True) if f.name == "future_xy_m" else f for f in SCHEMA]
+    values = t.column("future_xy_m").to_pylist()
+    values[1] = None
+    values[3][2][0] = math.nan
+    t = t.set_column(t.schema.get_field_index("future_xy_m"), fields[t.schema.get_field_index("future_xy_m")],
+                     pa.array(values, type=SCHEMA.field("future_xy_m").type))
+    write_shard(ds, VAL, t)
+    problems = check(ds)
+    key1, key3 = cell(t, "key", 1), cell(t, "key", 3)
+    assert find(problems, VAL, key1, "future_xy_m", "null")
+    assert find(problems, VAL, key3, "future_xy_m", "NaN")
+    assert not find(problems, VAL, cell(t, "key", 2), "future_xy_m")
+    assert find(problems, VAL, None, "future_xy_m", "nullable")
+
+
+def test_a_file_with_a_missing_column_still_takes_part_in_duplicate_checks(ds):
+    t0 = read_shard(ds, TRAIN0)
+    t1 = read_shard(ds, TRAIN1)
+    dup = cell(t0, "key", 0)
+    t1 = set_cell(t1, "key", 0, dup).drop_columns(["goal_path_m"])
+    write_shard(ds, TRAIN1, t1)
+    problems = check(ds)
+    assert find(problems, TRAIN1, None, "goal_path_m", "column missing")
+    assert find(problems, TRAIN1, dup, "key", "duplicate key")
+
+
+def test_decoded_size_must_match_the_row(ds):
+    from socnav_data.io.images import encode_jpeg
+
+    import numpy as np
+
+    t = read_shard(ds, TEST)
+    small = encode_jpeg(np.zeros((10, 12, 3), np.uint8))
+    t = set_cell(t, "obs_jpeg_5", 2, small)
+    write_shard(ds, TEST, t)
+    reseal(ds, TEST)
+    problems = check(ds)
+    assert [(p.key, p.field) for p in problems] == [(cell(t, "key", 2), "obs_jpeg_5")]
+    assert "image is 12x10, row says 224x160" in problems[0].message
+
+
+def test_split_overlap_names_the_offending_file_and_a_key(ds):
+    t = read_shard(ds, VAL)
+    t = set_cell(t, "recording_id", 0, "rec_00")  # a train recording, now also in val
+    write_shard(ds, VAL, t)
+    problems = check(ds)
+    found = find(problems, VAL, cell(t, "key", 0), "recording_id", "this file holds it as val")
+    assert found and "['train', 'val']" in found[0].message
+    assert not find(problems, TRAIN0, _ANY, "recording_id")  # the manifest says rec_00 is train
