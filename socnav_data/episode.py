@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import EpisodeError, InterpolationError
 from .geometry import NS_PER_S, Pose2D, cumulative_path_m, interpolate_se2
+from .manifest import read_json_record
 from .schemas import check_record
 
 EPISODE_SCHEMA = "episode.v1"
@@ -293,14 +294,7 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 def read_episode(root: Path) -> Episode:
     """Read and check an Episode folder; raises `EpisodeError`/`SchemaError` naming file and field."""
     root = Path(root)
-    meta_path = root / "episode.json"
-    try:
-        rec = json.loads(meta_path.read_text())
-    except FileNotFoundError as exc:
-        raise EpisodeError(meta_path, None, "file missing", "is this an Episode folder?") from exc
-    except json.JSONDecodeError as exc:
-        raise EpisodeError(meta_path, None, f"invalid JSON: {exc}") from exc
-    check_record(EPISODE_SCHEMA, rec, meta_path)
+    rec = read_json_record(root / "episode.json", EPISODE_SCHEMA, EpisodeError, "is this an Episode folder?")
     arrays = _load_npz(root / "poses.npz")
     _check_pose_arrays(root / "poses.npz", arrays)
     if arrays["stamp_ns"].shape[0] != rec["poses"]["count"]:

@@ -77,14 +77,21 @@ def write_manifest(folder: Path, manifest: dict[str, Any]) -> Path:
     return path
 
 
+def read_json_record(
+    path: Path, schema: str, error: type[SocnavError], missing_hint: str, missing: str = "file missing"
+) -> dict[str, Any]:
+    """Read a JSON record and check it against `schema`; `error` (naming `path`) when missing or invalid."""
+    try:
+        rec = json.loads(Path(path).read_text())
+    except FileNotFoundError as exc:
+        raise error(path, None, missing, missing_hint) from exc
+    except json.JSONDecodeError as exc:
+        raise error(path, None, f"invalid JSON: {exc}") from exc
+    check_record(schema, rec, path)
+    return rec
+
+
 def read_manifest(folder: Path) -> dict[str, Any]:
     """Read and check `folder/_manifest.json`."""
-    path = Path(folder) / MANIFEST_NAME
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise SocnavError(path, None, "manifest missing", "the stage did not finish; rerun it") from exc
-    except json.JSONDecodeError as exc:
-        raise SocnavError(path, None, f"invalid JSON: {exc}") from exc
-    check_record(MANIFEST_SCHEMA, manifest, path)
-    return manifest
+    return read_json_record(Path(folder) / MANIFEST_NAME, MANIFEST_SCHEMA, SocnavError,
+                            "the stage did not finish; rerun it", missing="manifest missing")

@@ -21,6 +21,7 @@ import torch
 from torch.utils.data import DataLoader, get_worker_info
 
 from pipelines import build_samples
+from socnav_data.errors import ConfigError
 from socnav_data.io.images import decode_jpeg
 from socnav_data.manifest import MANIFEST_NAME
 from socnav_data.splits import SplitSpec
@@ -184,7 +185,7 @@ def test_shuffled_epoch_is_a_permutation_fixed_by_seed_and_epoch(root, stored):
     assert first != stored.order
     # Rows are mixed across row groups, not only whole row groups reordered.
     units = [stored.unit_of[k] for k in first]
-    runs = 1 + sum(a != b for a, b in zip(units, units[1:]))
+    runs = 1 + sum(a != b for a, b in itertools.pairwise(units))
     assert runs > len(set(units))
 
     assert _keys(ds) == first  # iterating again, same epoch
@@ -235,7 +236,7 @@ def test_dataloader_workers_yield_every_key_once(root, stored, shuffle, batch_si
     per_worker = Counter(w for w, ks in batches for _ in ks)
     assert set(per_worker) == set(range(WORKERS))
     # The DataLoader interleaves the workers as the resume model (`_skip_counts`) assumes.
-    lengths = ds._reader_lengths(WORKERS)
+    lengths = ds._worker_lengths(WORKERS)
     assert [per_worker[w] for w in range(WORKERS)] == lengths
     assert [w for w, ks in batches for _ in ks] == _interleave(lengths, batch_size or 1)
     assert all(len(ks) <= (batch_size or 1) for _, ks in batches)
@@ -266,12 +267,14 @@ def test_dataloader_default_collate_batches_decoded_items(root, stored):
 
 
 def _resume_cases(root, num_workers: int, shuffle: bool):
-    """The uninterrupted run's batches and, for every k, (position, expected rest, resumed rest, aligned).
+    """For every k: (k, the uninterrupted run's batches, its rest after k batches, the resumed rest, aligned).
 
     `aligned`: the worker that serves the uninterrupted run's next batch is the lowest-numbered worker
     that still has rows, i.e. the one a fresh DataLoader asks first.
     """
-    kw = dict(shuffle=shuffle, seed=1, buffer_size=16, decode=False, batch_size=BATCH)
+    # seed 0 deals the partial row group to worker 1 (50 / 37 rows): its short last batch comes while
+    # worker 0 still has batches. Unshuffled, worker 0 gets it (47 / 40 rows).
+    kw = dict(shuffle=shuffle, seed=0, buffer_size=16, decode=False, batch_size=BATCH)
     ds = ShardDataset(root, **kw)
     full = _loader_batches(ds, num_workers)
     for k in range(len(full) + 1):
@@ -295,9 +298,11 @@ def test_resume_continues_the_uninterrupted_run(root, stored, num_workers, shuff
                 # unequal streams: one worker runs dry while the other still has batches
                 counts = Counter(w for w, _ in full)
                 assert len(set(counts.values())) > 1
+                if shuffle:  # a worker's short last batch is followed by another worker's batches
+                    assert any(len(keys) < BATCH for _, keys in full[:-1])
         if sorted(rest) != sorted(expected):
             wrong_rows.append(k)
-        if aligned and rest != expected:
+        if rest != expected:  # exact order for every k, whoever's turn was next
             wrong_order.append(k)
         if aligned and num_workers and 0 < k < len(full) and len({w for w, _ in full[k:]}) == 1:
             crossed = True  # resumed after a worker's stream had ended
@@ -306,14 +311,8 @@ def test_resume_continues_the_uninterrupted_run(root, stored, num_workers, shuff
     assert crossed or not num_workers
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="ShardDataset resume bug: a fresh DataLoader always asks worker 0 first, but after an odd number "
-    "of batches the interrupted run's next batch comes from worker 1; same rows, batches swapped pairwise",
-)
 def test_resume_order_when_the_next_batch_is_not_from_worker_0(root):
-    misaligned = [(k, rest == expected) for k, _, expected, rest, aligned in _resume_cases(root, WORKERS, True)
-                  if not aligned]
+    misaligned = [(k, rest == expected) for k, _, expected, rest, aligned in _resume_cases(root, WORKERS, True) if not aligned]
     assert misaligned  # the case exists in this fixture
     assert all(ok for _, ok in misaligned), f"wrong order after k = {[k for k, ok in misaligned if not ok]}"
 
@@ -343,8 +342,14 @@ def _brute_skips(lengths: list[int], position: int, batch_size: int) -> list[int
 
 def test_skip_counts_match_a_simulated_interleaving():
     cases = [
-        ([47, 40], 4), ([40, 40], 4), ([10, 0, 7], 3), ([0, 0], 2), ([5], 1), ([1, 9, 1, 9], 2),
-        ([3, 3, 3], 5), ([12, 5, 0, 8], 4),
+        ([47, 40], 4),
+        ([40, 40], 4),
+        ([10, 0, 7], 3),
+        ([0, 0], 2),
+        ([5], 1),
+        ([1, 9, 1, 9], 2),
+        ([3, 3, 3], 5),
+        ([12, 5, 0, 8], 4),
     ]
     rng = np.random.default_rng(0)
     for _ in range(200):
@@ -383,3 +388,43 @@ def test_decode_false_returns_the_stored_jpeg_bytes(root, stored):
             assert bool(data) == bool(it["history_mask"][s])
             empty += not data
     assert empty > 0
+
+
+# -- review follow-ups: drop_last, layout checks, per-rank length -------------------------------------
+
+
+def test_resume_with_drop_last(root):
+    kw = dict(shuffle=True, seed=0, buffer_size=16, decode=False, batch_size=BATCH, drop_last=True)
+
+    def batches(ds):
+        return [list(b["key"]) for b in DataLoader(ds, batch_size=BATCH, num_workers=WORKERS, drop_last=True,
+                                                   collate_fn=_collate_keys_only)]
+
+    full = batches(ShardDataset(root, **kw))
+    assert all(len(b) == BATCH for b in full)
+    for k in range(len(full) + 1):
+        fresh = ShardDataset(root, **kw)
+        fresh.load_state_dict(ShardDataset(root, **kw).state_dict(sum(map(len, full[:k]))))
+        assert batches(fresh) == full[k:], k
+
+
+def _collate_keys_only(items):
+    return {"key": [it["key"] for it in items]}
+
+
+def test_state_with_another_layout_is_refused(root):
+    state = ShardDataset(root, batch_size=4).state_dict(8, num_workers=2)
+    with pytest.raises(ConfigError, match="batch_size"):
+        ShardDataset(root, batch_size=8).load_state_dict(state)
+    with pytest.raises(ConfigError, match="world_size"):
+        ShardDataset(root, batch_size=4, world_size=2).load_state_dict(state)
+    ds = ShardDataset(root, batch_size=4, decode=False)
+    ds.load_state_dict(state)
+    with pytest.raises(ConfigError, match="num_workers"):
+        list(ds)  # iterated in-process: 1 reader, state says 2 workers
+
+
+def test_len_is_per_rank(root, stored):
+    lens = [len(ShardDataset(root, rank=r, world_size=2, decode=False)) for r in range(2)]
+    keys = [len(_keys(ShardDataset(root, rank=r, world_size=2, decode=False))) for r in range(2)]
+    assert lens == keys and sum(lens) == len(stored.order)

@@ -2,6 +2,7 @@
 
 import json
 
+import fastjsonschema
 import pyarrow as pa
 import pytest
 
@@ -77,7 +78,7 @@ def test_compiled_and_detailed_validators_agree(field, value):
     row[field] = value
     problems = record_problems(SAMPLE, row)
     assert problems and problems[0][0].split(".")[0] == field
-    with pytest.raises(Exception):
+    with pytest.raises(fastjsonschema.JsonSchemaException):
         compiled_validator(SAMPLE)(row)
 
 

@@ -559,9 +559,9 @@ def test_a_file_with_a_missing_column_still_takes_part_in_duplicate_checks(ds):
 
 
 def test_decoded_size_must_match_the_row(ds):
-    from socnav_data.io.images import encode_jpeg
-
     import numpy as np
+
+    from socnav_data.io.images import encode_jpeg
 
     t = read_shard(ds, TEST)
     small = encode_jpeg(np.zeros((10, 12, 3), np.uint8))

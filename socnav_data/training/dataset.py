@@ -5,8 +5,9 @@ Order of one epoch is a pure function of (seed, epoch, worker layout, shard foot
      (seed, epoch) and dealt round-robin to `world_size * num_workers` readers;
   2. each reader streams its units through a shuffle buffer of row references (seeded likewise);
   3. row data are read one row group at a time and JPEGs decoded in the worker.
-Because the order needs no data, `load_state_dict({"epoch", "position"})` resumes exactly: each worker
-recomputes its order and skips the rows the DataLoader had already yielded, without reading them.
+Because the order needs no data, `load_state_dict(state_dict(position))` resumes exactly: each worker
+recomputes its order and skips the rows the DataLoader had already yielded, without reading them, and
+the workers take the turns they had, so the rest of the epoch comes in the same order.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
+from ..errors import ConfigError
 from ..io.images import decode_jpeg, set_threads
 from ..io.shards import read_row_group, row_group_sizes, table_columns
 from ..manifest import MANIFEST_NAME
@@ -49,10 +51,13 @@ class ShardDataset(IterableDataset):
         buffer_size: rows held in the shuffle buffer (references only; data are read per row group).
         seed: base seed; the epoch is mixed in, so each epoch has its own order.
         decode: decode JPEGs to uint8 tensors [6, 3, H, W] (masked slots are zeros); else raw bytes.
-        rank, world_size: for distributed training, each rank reads a disjoint part.
-        batch_size: the DataLoader's batch size (workers yield whole batches in turn; needed to resume).
+        rank, world_size: for distributed training, each rank reads a disjoint set of row groups.
+        families: keep only these families (None: all).
+        batch_size, drop_last: the DataLoader's (workers yield whole batches in turn; resuming replays
+            that interleaving, so it needs them).
 
-    Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg` list of bytes), the arrays of `_ARRAYS`, `key`.
+    Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg`, a list of 6 bytes), the arrays of `_ARRAYS`
+    (float32 positions in metres, bool masks, int64 stamps), and `key`.
     """
 
     def __init__(
@@ -68,6 +73,7 @@ class ShardDataset(IterableDataset):
         world_size: int = 1,
         families: tuple[str, ...] | None = None,
         batch_size: int = 1,
+        drop_last: bool = False,
     ) -> None:
         super().__init__()
         self.root = Path(root)
@@ -77,41 +83,64 @@ class ShardDataset(IterableDataset):
         for f in sorted(files, key=lambda f: f["path"]):
             for g, n in enumerate(row_group_sizes(self.root / f["path"])):
                 self.units.append((f["path"], g, n))
+        if not 0 <= rank < world_size:
+            raise ConfigError(None, "rank", f"rank {rank} not in [0, {world_size})")
         self.split, self.shuffle, self.buffer_size = split, shuffle, buffer_size
         self.seed, self.decode = seed, decode
         self.rank, self.world_size = rank, world_size
-        self.batch_size = batch_size  # the DataLoader's, so that resuming can replay its interleaving
+        self.batch_size, self.drop_last = batch_size, drop_last
         self.epoch = 0
-        self._start = 0  # global position to resume from, set by load_state_dict
+        self._start = 0  # position to resume from, set by load_state_dict
+        self._num_workers: int | None = None  # as recorded in a loaded state
 
     def __len__(self) -> int:
-        return sum(n for _, _, n in self.units)
+        """Samples this rank yields in one epoch (ranks may differ by up to a few row groups)."""
+        return sum(self.units[u][2] for u in self._rank_units())
 
     # -- resumable state -------------------------------------------------------------------------
     def set_epoch(self, epoch: int) -> None:
+        """Start epoch `epoch` from its beginning (clears a loaded resume position)."""
         self.epoch, self._start = epoch, 0
 
-    def state_dict(self, position: int) -> dict[str, int]:
-        """State to save: the epoch and how many samples the DataLoader has yielded in it."""
-        return {"epoch": self.epoch, "position": position, "seed": self.seed}
+    def state_dict(self, position: int, num_workers: int | None = None) -> dict[str, Any]:
+        """State to save: epoch, samples the DataLoader has yielded in it, and the layout it used."""
+        state: dict[str, Any] = {"epoch": self.epoch, "position": position, "seed": self.seed,
+                                 "batch_size": self.batch_size, "drop_last": self.drop_last,
+                                 "rank": self.rank, "world_size": self.world_size}
+        if num_workers is not None:
+            state["num_workers"] = num_workers
+        return state
 
-    def load_state_dict(self, state: dict[str, int]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Resume from `state_dict(...)`; the layout (batch size, ranks, workers) must be the same."""
+        for name in ("batch_size", "drop_last", "rank", "world_size"):
+            if name in state and state[name] != getattr(self, name):
+                raise ConfigError(None, name, f"state was saved with {name}={state[name]}, this dataset has "
+                                  f"{getattr(self, name)}", "resume with the same layout")
         self.epoch, self._start, self.seed = state["epoch"], state["position"], state.get("seed", self.seed)
+        self._num_workers = state.get("num_workers")
 
     # -- order ------------------------------------------------------------------------------------
-    def _reader_units(self, reader: int, readers: int) -> list[int]:
+    def _rank_units(self) -> list[int]:
+        """This rank's units in epoch order: all units shuffled by (seed, epoch), dealt to ranks."""
         order = np.arange(len(self.units))
         if self.shuffle:
             np.random.default_rng([self.seed, self.epoch]).shuffle(order)
-        return [int(u) for u in order[reader::readers]]
+        return [int(u) for u in order[self.rank :: self.world_size]]
 
-    def _row_order(self, units: list[int], reader: int) -> Iterator[tuple[int, int]]:
-        """(unit, row) references in this reader's order: units in turn through a shuffle buffer."""
+    def _worker_units(self, role: int, nworkers: int) -> list[int]:
+        return self._rank_units()[role::nworkers]
+
+    def _worker_lengths(self, nworkers: int) -> list[int]:
+        return [sum(self.units[u][2] for u in self._worker_units(w, nworkers)) for w in range(nworkers)]
+
+    def _row_order(self, units: list[int], role: int) -> Iterator[tuple[int, int]]:
+        """(unit, row) references in a worker's order: its units in turn through a shuffle buffer."""
         refs = ((u, r) for u in units for r in range(self.units[u][2]))
         if not self.shuffle or self.buffer_size <= 1:
             yield from refs
             return
-        rng = np.random.default_rng([self.seed, self.epoch, reader, 1])
+        rng = np.random.default_rng([self.seed, self.epoch, self.rank, role, 1])
         buf: list[tuple[int, int]] = []
         for ref in refs:
             if len(buf) < self.buffer_size:
@@ -123,29 +152,33 @@ class ShardDataset(IterableDataset):
         rng.shuffle(buf)
         yield from buf
 
-    def _reader_lengths(self, readers: int) -> list[int]:
-        return [sum(self.units[u][2] for u in self._reader_units(r, readers)) for r in range(readers)]
-
     @staticmethod
-    def _skip_counts(lengths: list[int], position: int, batch_size: int = 1) -> list[int]:
-        """Rows each worker had yielded when the DataLoader had returned `position` samples.
+    def _replay(lengths: list[int], position: int, batch_size: int = 1) -> tuple[list[int], int]:
+        """Replay the DataLoader's interleaving up to `position` samples.
 
-        The DataLoader takes one batch (`batch_size` rows, fewer at a worker's end) from each live
-        worker in turn; a worker that runs out drops out of the turn.
+        The DataLoader takes one batch (`batch_size` rows, fewer at a worker's end) from each worker in
+        turn; a worker that has run out is passed over.
+
+        Returns:
+            (rows each worker had yielded, the worker whose turn is next).
         """
         skips = [0] * len(lengths)
         remaining = position
-        live = [i for i, n in enumerate(lengths) if n > 0]
-        while remaining > 0 and live:
-            for i in list(live):
-                take = min(batch_size, lengths[i] - skips[i], remaining)
-                skips[i] += take
-                remaining -= take
-                if lengths[i] - skips[i] == 0:
-                    live.remove(i)
-                if remaining == 0:
-                    break
-        return skips
+        turn = 0
+        while remaining > 0 and any(skips[i] < lengths[i] for i in range(len(lengths))):
+            i = turn
+            turn = (turn + 1) % len(lengths)
+            take = min(batch_size, lengths[i] - skips[i], remaining)
+            if take <= 0:
+                continue
+            skips[i] += take
+            remaining -= take
+        return skips, turn
+
+    @staticmethod
+    def _skip_counts(lengths: list[int], position: int, batch_size: int = 1) -> list[int]:
+        """Rows each worker had yielded when the DataLoader had returned `position` samples."""
+        return ShardDataset._replay(lengths, position, batch_size)[0]
 
     # -- iteration --------------------------------------------------------------------------------
     def __iter__(self) -> Iterator[dict[str, Any]]:
@@ -154,15 +187,20 @@ class ShardDataset(IterableDataset):
         if info is not None:
             set_threads(0)  # workers are the parallelism; keep OpenCV single-threaded inside them
             torch.set_num_threads(1)
-        readers = self.world_size * nworkers
-        reader = self.rank * nworkers + wid
-        # The DataLoader interleaves workers of this rank only; position counts this rank's items.
-        local_lengths = self._reader_lengths(readers)[self.rank * nworkers : (self.rank + 1) * nworkers]
-        skip = self._skip_counts(local_lengths, self._start, self.batch_size)[wid]
-        units = self._reader_units(reader, readers)
+        if self._num_workers is not None and max(self._num_workers, 1) != nworkers:
+            raise ConfigError(None, "num_workers", f"state was saved with {self._num_workers} workers, "
+                              f"this loader has {nworkers}", "resume with the same num_workers")
+        lengths = self._worker_lengths(nworkers)
+        if self.drop_last:  # a worker's short last batch never reaches the loop
+            lengths = [n - n % self.batch_size for n in lengths]
+        skips, first = self._replay(lengths, self._start, self.batch_size)
+        # A fresh DataLoader asks worker 0 first; let worker 0 play the role whose turn was next.
+        role = (wid + first) % nworkers
+        skip = skips[role]
+        units = self._worker_units(role, nworkers)
         cache: dict[int, tuple[dict[str, Any], int]] = {}  # unit -> (columns, rows still to yield)
         pending = {u: self.units[u][2] for u in units}
-        for n, (u, r) in enumerate(self._row_order(units, reader)):
+        for n, (u, r) in enumerate(self._row_order(units, role)):
             if n < skip:
                 pending[u] -= 1
                 continue
