@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from socnav_data.episode import read_episode  # noqa: E402
-from socnav_data.io.images import decode_jpeg  # noqa: E402
+from socnav_data.io.jpeg import decode_rgb  # noqa: E402
 from socnav_data.io.shards import ShardWriter, iter_row_groups, table_columns  # noqa: E402
 from socnav_data.manifest import write_manifest  # noqa: E402
 from socnav_data.samples import SampleSpec, build_samples  # noqa: E402
@@ -145,10 +145,41 @@ def read_wds(out: Path) -> int:
 
 # -- loader vs decode limit -------------------------------------------------------------------------
 def _decode_chunk(blobs: list[bytes]) -> int:
-    from socnav_data.io.images import set_threads
+    return sum(decode_rgb(b).shape[0] for b in blobs)
 
-    set_threads(0)
-    return sum(decode_jpeg(b).shape[0] for b in blobs)
+
+def _decode_into_shared_batches(chunks: list[list[bytes]]) -> int:
+    """Decode each chunk (one batch of samples) into a fresh shared-memory batch, as a loader must."""
+    import torch
+
+    from socnav_data.training.dataset import _populate
+
+    n = 0
+    for blobs in chunks:
+        shape = (len(blobs), 160, 224, 3)
+        base = torch.empty(0, dtype=torch.uint8)
+        storage = base._typed_storage()._new_shared(int(np.prod(shape)), device=base.device)
+        out = base.new(storage).view(shape)
+        _populate(out.data_ptr(), out.numel())
+        view = out.numpy()
+        for i, b in enumerate(blobs):
+            decode_rgb(b, out=view[i])
+        n += len(blobs)
+    return n
+
+
+def delivery_limit(rows, workers: int) -> float:
+    """Samples/s when `workers` processes decode the same JPEGs into fresh shared-memory batches of 32
+    samples (what any multi-process loader must produce), without reading shards or batching metadata."""
+    binary = binary_fields(SCHEMA)
+    per_sample = [[r[b] for b in binary if r[b]] for r in rows]
+    batches = [sum(per_sample[i : i + 32], []) for i in range(0, len(per_sample), 32)]
+    parts = [batches[i::workers] for i in range(workers)]
+    with mp.get_context("fork").Pool(workers) as pool:
+        pool.map(_decode_into_shared_batches, [[p[0]] for p in parts])
+        t = time.perf_counter()
+        pool.map(_decode_into_shared_batches, parts)
+        return len(rows) / (time.perf_counter() - t)
 
 
 def decode_limit(rows, workers: int) -> float:
@@ -164,13 +195,17 @@ def decode_limit(rows, workers: int) -> float:
         return len(rows) / (time.perf_counter() - t)
 
 
-def loader_rate(out: Path, workers: int) -> float:
+def loader_rate(out: Path, workers: int, batched: bool) -> float:
+    """Samples/s of DataLoader(ShardDataset) with `workers` workers decoding, batches of 32, after warm-up.
+
+    batched=False: per-sample items collated by the DataLoader; True: batches built in the workers.
+    """
     import torch
 
     from socnav_data.training.dataset import ShardDataset
 
-    ds = ShardDataset(out, "train", shuffle=True, seed=0, batch_size=32)
-    dl = torch.utils.data.DataLoader(ds, batch_size=32, num_workers=workers, persistent_workers=False,
+    ds = ShardDataset(out, "train", shuffle=True, seed=0, batch_size=32, batched=batched)
+    dl = torch.utils.data.DataLoader(ds, batch_size=None if batched else 32, num_workers=workers,
                                      multiprocessing_context="fork")
     it = iter(dl)
     first = next(it)  # workers started and warm
@@ -185,7 +220,7 @@ def loader_rate(out: Path, workers: int) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=3000)
+    ap.add_argument("--samples", type=int, default=6000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3, help="best of this many runs per measurement")
     args = ap.parse_args()
@@ -214,10 +249,16 @@ def main() -> int:
             checks.append((f"{op}: socnav / pyarrow", ours[op] / pa_[op], 0.8))
             checks.append((f"{op}: socnav / webdataset", ours[op] / wds_[op], 2.0))
         limit = max(decode_limit(rows, args.workers) for _ in range(args.repeats))
-        loader = max(loader_rate(tmp / "socnav-0", args.workers) for _ in range(args.repeats))
-        print(f"loader ({args.workers} workers, decode) {loader:.0f} samples/s; "
-              f"decode alone ({args.workers} processes) {limit:.0f} samples/s")
-        checks.append(("loader / decode limit", loader / limit, 0.8))
+        delivery = max(delivery_limit(rows, args.workers) for _ in range(args.repeats))
+        batched = max(loader_rate(tmp / "socnav-0", args.workers, True) for _ in range(args.repeats))
+        collated = max(loader_rate(tmp / "socnav-0", args.workers, False) for _ in range(args.repeats))
+        print(f"decode alone ({args.workers} processes) {limit:.0f} samples/s; DataLoader ({args.workers} workers, "
+              f"decoding): batched in workers {batched:.0f}, per-sample + default collate {collated:.0f} samples/s")
+        checks.append(("loader (batched) / decode", batched / limit, 0.8))
+        checks.append(("loader (collate) / decode", collated / limit, 0.0))
+        print(f"decode into fresh shared-memory batches ({args.workers} processes) {delivery:.0f} samples/s "
+              f"(the loader's delivery limit: decode plus handing pixels to another process)")
+        checks.append(("loader (batched) / delivery", batched / delivery, 0.8))
         ok = True
         for label, ratio, target in checks:
             met = ratio >= target

@@ -20,7 +20,8 @@ import pyarrow.compute as pc
 
 from .engine import run_items
 from .errors import SocnavError
-from .io.images import ImageError, decode_jpeg, looks_like_jpeg
+from .io.images import ImageError, looks_like_jpeg
+from .io.jpeg import decode_rgb
 from .io.shards import SHARD_SUFFIX, open_shard
 from .manifest import MANIFEST_NAME, read_manifest, sha256_file
 from .schemas import arrow_schema, binary_fields
@@ -192,9 +193,9 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
                 add(Problem(rel, keys[row], name, "not a complete JPEG (markers missing)"))
             elif task.images == "decode":
                 try:
-                    img = decode_jpeg(data)
+                    img = decode_rgb(data)
                 except ImageError:
-                    add(Problem(rel, keys[row], name, f"JPEG does not decode ({len(data)} bytes)"))
+                    add(Problem(rel, keys[row], name, f"JPEG does not decode ({len(data)} bytes, strict libjpeg-turbo)"))
                     continue
                 if size is not None and img.shape[:2] != tuple(size[row]):
                     add(Problem(rel, keys[row], name,

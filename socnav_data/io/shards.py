@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,8 +53,8 @@ def _write_options(schema_name: str) -> dict[str, Any]:
     }
 
 
-def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> None:
-    """Write `table` as Parquet at `path` via a temporary file, fsync, rename."""
+def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> int:
+    """Write `table` as Parquet at `path` via a temporary file, fsync, rename. Returns the size in bytes."""
     tmp = path.with_name(f".{path.name}.tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -67,6 +68,7 @@ def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_
     except (OSError, pa.ArrowException) as exc:
         tmp.unlink(missing_ok=True)
         raise ShardError(path, None, f"cannot write shard: {exc}") from exc
+    return path.stat().st_size
 
 
 def rows_to_table(rows: list[dict[str, Any]], schema_name: str) -> pa.Table:
@@ -98,8 +100,11 @@ class ShardWriter:
     """Collect rows of one (family, split) and write them in files of `rows_per_file`.
 
     Rows (dicts via `write`, or Arrow tables already checked via `write_table`) must arrive in their
-    final order (sorted by key). `write` checks each row against the schema first and raises
-    `ShardError` naming the key and fields of a bad row. Memory holds at most one file of rows.
+    final order (sorted by key). Dict rows are converted and checked a file at a time (one vectorised
+    pass); a bad row raises `ShardError` naming its key and fields. Encoding, fsync and hashing of a
+    file run on a background thread (pyarrow and hashlib release the GIL) while the next file's rows
+    arrive; at most one file is in flight, so memory holds at most two files of rows.
+    Use as a context manager, or call `close()`, which returns every file written.
     """
 
     def __init__(
@@ -121,17 +126,34 @@ class ShardWriter:
         self._rows: list[dict[str, Any]] = []
         self._tables: list[pa.Table] = []
         self._buffered = 0
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-writer")
+        self._hasher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-hash")
+        self._in_flight: Future[tuple[str, int, int, Future[str]]] | None = None
+        self._written: list[tuple[str, int, int, Future[str]]] = []
         self.files: list[ShardFile] = []
 
+    def __enter__(self) -> ShardWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._hasher.shutdown(wait=True)
+
     def write(self, rec: dict[str, Any]) -> None:
-        """Buffer one row (checked with its row group)."""
+        """Buffer one row."""
         self._rows.append(rec)
-        if len(self._rows) >= self.row_group_rows:
+        if len(self._rows) + self._buffered >= self.rows_per_file:
             self._rows_to_table()
 
     def write_table(self, table: pa.Table) -> None:
-        """Buffer rows that are already an Arrow table of this schema."""
+        """Buffer rows that are already a checked Arrow table of this schema."""
         self._rows_to_table()
+        self._add_table(table)
+
+    def _add_table(self, table: pa.Table) -> None:
         if table.schema != self.schema:
             table = table.cast(self.schema)
         self._tables.append(table)
@@ -146,26 +168,42 @@ class ShardWriter:
                 table = rows_to_table(rows, self.schema_name)
             else:
                 table = pa.Table.from_pylist(rows, schema=self.schema)
-            self.write_table(table)
+            self._add_table(table)
 
     def _flush(self, n: int) -> None:
         if self._buffered == 0:
             return
         table = pa.concat_tables(self._tables)
         head, rest = table.slice(0, n), table.slice(n)
-        rel = shard_name(self.family, self.split, len(self.files))
-        path = self.folder / rel
-        write_table_atomic(head, path, self.schema_name, self.row_group_rows)
-        self.files.append(
-            ShardFile(rel, self.family, self.split, head.num_rows, sha256_file(path), path.stat().st_size)
-        )
+        rel = shard_name(self.family, self.split, len(self._written) + (self._in_flight is not None))
+        self._collect()
+        self._in_flight = self._pool.submit(self._write_file, head, rel)
         self._tables = [rest] if rest.num_rows else []
         self._buffered = rest.num_rows
 
+    def _write_file(self, table: pa.Table, rel: str) -> tuple[str, int, int, Future[str]]:
+        path = self.folder / rel
+        size = write_table_atomic(table, path, self.schema_name, self.row_group_rows)
+        # Hash on a third thread (the file is still in the page cache) while the next file encodes.
+        return rel, table.num_rows, size, self._hasher.submit(sha256_file, path)
+
+    def _collect(self) -> None:
+        """Wait for the file in flight; re-raise its error here, in the caller's thread."""
+        if self._in_flight is not None:
+            fut, self._in_flight = self._in_flight, None
+            self._written.append(fut.result())
+
     def close(self) -> list[ShardFile]:
         """Write what is left; return every file written."""
-        self._rows_to_table()
-        self._flush(self._buffered)
+        try:
+            self._rows_to_table()
+            self._flush(self._buffered)
+            self._collect()
+            self.files = [ShardFile(rel, self.family, self.split, n, sha.result(), size)
+                          for rel, n, size, sha in self._written]
+        finally:
+            self._pool.shutdown(wait=True)
+            self._hasher.shutdown(wait=True)
         return self.files
 
 

@@ -12,8 +12,10 @@ the workers take the turns they had, so the rest of the epoch comes in the same 
 
 from __future__ import annotations
 
+import ctypes
 import json
 from collections.abc import Iterator
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +24,8 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from ..errors import ConfigError
-from ..io.images import decode_jpeg, set_threads
+from ..io.images import set_threads
+from ..io.jpeg import decode_rgb
 from ..io.shards import read_row_group, row_group_sizes, table_columns
 from ..manifest import MANIFEST_NAME
 
@@ -55,9 +58,14 @@ class ShardDataset(IterableDataset):
         families: keep only these families (None: all).
         batch_size, drop_last: the DataLoader's (workers yield whole batches in turn; resuming replays
             that interleaving, so it needs them).
+        batched: yield whole batches of `batch_size` built in the worker (use `DataLoader(ds,
+            batch_size=None)`): JPEGs are decoded straight into one shared-memory batch tensor, with
+            no per-sample tensors and no collate copy. All images of a batch must share one size.
 
     Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg`, a list of 6 bytes), the arrays of `_ARRAYS`
-    (float32 positions in metres, bool masks, int64 stamps), and `key`.
+    (float32 positions in metres, bool masks, int64 stamps), and `key`. Batched: the same with a
+    leading batch dimension and `key` a list. `obs` is a channels-last view (memory [..., H, W, 3],
+    as decoded): `obs.float()` or a conv layer takes it as it is.
     """
 
     def __init__(
@@ -74,6 +82,7 @@ class ShardDataset(IterableDataset):
         families: tuple[str, ...] | None = None,
         batch_size: int = 1,
         drop_last: bool = False,
+        batched: bool = False,
     ) -> None:
         super().__init__()
         self.root = Path(root)
@@ -88,7 +97,7 @@ class ShardDataset(IterableDataset):
         self.split, self.shuffle, self.buffer_size = split, shuffle, buffer_size
         self.seed, self.decode = seed, decode
         self.rank, self.world_size = rank, world_size
-        self.batch_size, self.drop_last = batch_size, drop_last
+        self.batch_size, self.drop_last, self.batched = batch_size, drop_last, batched
         self.epoch = 0
         self._start = 0  # position to resume from, set by load_state_dict
         self._num_workers: int | None = None  # as recorded in a loaded state
@@ -198,6 +207,22 @@ class ShardDataset(IterableDataset):
         role = (wid + first) % nworkers
         skip = skips[role]
         units = self._worker_units(role, nworkers)
+        rows = self._rows(units, role, skip)
+        if not self.batched:
+            for cols, r in rows:
+                yield self._item(cols, r)
+            return
+        batch: list[tuple[dict[str, Any], int]] = []
+        for ref in rows:
+            batch.append(ref)
+            if len(batch) == self.batch_size:
+                yield self._batch(batch)
+                batch = []
+        if batch and not self.drop_last:
+            yield self._batch(batch)
+
+    def _rows(self, units: list[int], role: int, skip: int) -> Iterator[tuple[dict[str, Any], int]]:
+        """(row-group columns, row) in this worker's order after `skip` rows; one row group read at a time."""
         cache: dict[int, tuple[dict[str, Any], int]] = {}  # unit -> (columns, rows still to yield)
         pending = {u: self.units[u][2] for u in units}
         for n, (u, r) in enumerate(self._row_order(units, role)):
@@ -208,12 +233,11 @@ class ShardDataset(IterableDataset):
                 path, g, _ = self.units[u]
                 cache[u] = (table_columns(read_row_group(self.root / path, g)), pending[u])
             cols, left = cache[u]
-            item = self._item(cols, r)
             if left <= 1:
-                del cache[u]  # every row of this row group has been yielded: free it
+                del cache[u]  # every row of this row group has been handed out: free it
             else:
                 cache[u] = (cols, left - 1)
-            yield item
+            yield cols, r
 
     def _item(self, cols: dict[str, Any], r: int) -> dict[str, Any]:
         out: dict[str, Any] = {"key": cols["key"][r]}
@@ -224,9 +248,76 @@ class ShardDataset(IterableDataset):
             out["obs_jpeg"] = jpegs
             return out
         h, w = int(cols["image_height"][r]), int(cols["image_width"][r])
-        obs = np.zeros((len(jpegs), 3, h, w), dtype=np.uint8)
+        obs = np.empty((len(jpegs), h, w, 3), dtype=np.uint8)
+        self._decode_into(obs, jpegs, out["key"])
+        out["obs"] = torch.from_numpy(obs).permute(0, 3, 1, 2)
+        return out
+
+    def _batch(self, refs: list[tuple[dict[str, Any], int]]) -> dict[str, Any]:
+        n = len(refs)
+        out: dict[str, Any] = {"key": [cols["key"][r] for cols, r in refs]}
+        for name, dtype in _ARRAYS.items():
+            out[name] = torch.from_numpy(np.stack([cols[name][r] for cols, r in refs])).to(dtype)
+        if not self.decode:
+            out["obs_jpeg"] = [[cols[name][r] for name in _IMAGES] for cols, r in refs]
+            return out
+        sizes = {(int(cols["image_height"][r]), int(cols["image_width"][r])) for cols, r in refs}
+        if len(sizes) > 1:
+            raise ConfigError(None, "image_height/image_width", f"batch mixes image sizes {sorted(sizes)}",
+                              "use batched=False with a collate that resizes, or one image size per dataset")
+        (h, w), = sizes
+        obs = _shared_uint8((n, len(_IMAGES), h, w, 3))
+        view = obs.numpy()
+        for i, (cols, r) in enumerate(refs):
+            self._decode_into(view[i], [cols[name][r] for name in _IMAGES], out["key"][i])
+        out["obs"] = obs.permute(0, 1, 4, 2, 3)
+        return out
+
+    @staticmethod
+    def _decode_into(obs: np.ndarray, jpegs: list[bytes], key: str) -> None:
+        """Decode the present slots of one sample into obs [6, H, W, 3]; masked (empty) slots become 0."""
         for k, data in enumerate(jpegs):
             if data:
-                obs[k] = decode_jpeg(data).transpose(2, 0, 1)
-        out["obs"] = torch.from_numpy(obs)
-        return out
+                decode_rgb(data, out=obs[k], where=f"{key} obs_jpeg_{k}")
+            else:
+                obs[k] = 0
+
+
+def _shared_uint8(shape: tuple[int, ...]) -> torch.Tensor:
+    """A uint8 tensor in shared memory when in a DataLoader worker (what default_collate does), so
+    handing the batch to the main process copies nothing."""
+    numel = int(np.prod(shape))
+    if get_worker_info() is None:
+        return torch.empty(shape, dtype=torch.uint8)
+    base = torch.empty(0, dtype=torch.uint8)
+    storage = base._typed_storage()._new_shared(numel, device=base.device)
+    out = base.new(storage).view(shape)
+    _populate(out.data_ptr(), numel)
+    return out
+
+
+_PAGE = 4096
+_MADV_POPULATE_WRITE = 23  # Linux >= 5.14
+
+
+@cache
+def _libc() -> ctypes.CDLL | None:
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    except OSError:
+        return None
+    libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+    return libc
+
+
+def _populate(ptr: int, nbytes: int) -> None:
+    """Pre-fault a fresh shared-memory buffer in one call.
+
+    Faulting tmpfs pages one by one while decoding into them costs about 0.2 ms per sample of 6
+    224x160 images here (a third of the decode itself); MADV_POPULATE_WRITE does it in one call.
+    Only a speed-up: where the kernel lacks it, the pages fault in as usual.
+    """
+    libc = _libc()
+    if libc is not None:
+        start = ptr & ~(_PAGE - 1)
+        libc.madvise(start, nbytes + (ptr - start), _MADV_POPULATE_WRITE)
