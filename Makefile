@@ -47,7 +47,7 @@ validate: setup  ## stage validate_shards on DATA (default: the demo's shards)
 	$(BIN)/socnav validate $(DATA) --workers $(WORKERS)
 
 bench: setup  ## benchmarks: shard writer/reader vs pyarrow and webdataset, loader vs decode limit
-	$(BIN)/python bench/shards.py
+	$(BIN)/python bench/shards.py; s=$$?; $(BIN)/python bench/validate.py && exit $$s
 
 lint: setup  ## ruff
 	$(BIN)/ruff check socnav_data pipelines cli tests bench

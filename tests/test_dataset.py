@@ -428,3 +428,44 @@ def test_len_is_per_rank(root, stored):
     lens = [len(ShardDataset(root, rank=r, world_size=2, decode=False)) for r in range(2)]
     keys = [len(_keys(ShardDataset(root, rank=r, world_size=2, decode=False))) for r in range(2)]
     assert lens == keys and sum(lens) == len(stored.order)
+
+
+# -- batched mode (batches built in the workers) ------------------------------------------------------
+
+
+def _batched_keys(ds, num_workers):
+    return [list(b["key"]) for b in DataLoader(ds, batch_size=None, num_workers=num_workers)]
+
+
+@pytest.mark.parametrize("num_workers", [0, WORKERS])
+def test_batched_mode_matches_per_sample_mode(root, stored, num_workers):
+    kw = dict(shuffle=True, seed=5, buffer_size=16, batch_size=BATCH)
+    per_sample = [keys for _, keys in _loader_batches(ShardDataset(root, decode=False, **kw), num_workers)]
+    batched = _batched_keys(ShardDataset(root, decode=False, batched=True, **kw), num_workers)
+    assert batched == per_sample  # same batches, same order
+    seen = 0
+    for batch in DataLoader(ShardDataset(root, batched=True, **kw), batch_size=None, num_workers=num_workers):
+        n = len(batch["key"])
+        assert batch["obs"].dtype == torch.uint8 and batch["obs"].shape[:3] == (n, HISTORY, 3)
+        assert tuple(batch["future_xy_m"].shape) == (n, FUTURE, 2) and batch["future_xy_m"].dtype == torch.float32
+        for i, key in enumerate(batch["key"]):
+            row = stored.rows[key]
+            assert np.allclose(batch["future_xy_m"][i].numpy(), row["future_xy_m"], atol=1e-6)
+            assert batch["history_mask"][i].tolist() == row["history_mask"]
+            for k in range(HISTORY):
+                img = batch["obs"][i, k].permute(1, 2, 0).numpy()
+                if row["history_mask"][k]:
+                    assert np.array_equal(img, decode_jpeg(row[f"obs_jpeg_{k}"]))
+                else:
+                    assert not img.any()
+        seen += n
+    assert seen == len(stored.order)
+
+
+def test_batched_mode_resumes_exactly(root):
+    kw = dict(shuffle=True, seed=0, buffer_size=16, decode=False, batch_size=BATCH, batched=True)
+    full = _batched_keys(ShardDataset(root, **kw), WORKERS)
+    for k in range(len(full) + 1):
+        fresh = ShardDataset(root, **kw)
+        fresh.load_state_dict(ShardDataset(root, **kw).state_dict(sum(map(len, full[:k])), num_workers=WORKERS))
+        assert _batched_keys(fresh, WORKERS) == full[k:], k
