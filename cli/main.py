@@ -97,6 +97,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0 if report.ok else ValidationFailed.exit_code
 
 
+def cmd_preview(args: argparse.Namespace) -> int:
+    from socnav_data.plots import contact_sheet, pick_rows
+
+    rows = pick_rows(Path(args.path), args.n, seed=args.seed, split=args.split)
+    if not rows:
+        raise SocnavError(args.path, None, "no samples to preview", "point it at a dataset folder holding shards")
+    out = contact_sheet(rows, Path(args.out))
+    print(f"preview: {len(rows)} samples -> {out}")
+    return 0
+
+
 def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
     if workers:
         p.add_argument("--workers", type=int, default=1, help="processes for per-item work (default 1)")
@@ -142,12 +153,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-problems", type=int, default=200, help="problems to print (all are counted)")
     _common(p)
     p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("preview", help="draw samples (observations + robot-frame plot) into a PNG",
+                       description="A contact sheet of samples: the six observations and a top-down view of the "
+                       "robot frame at t (x forward up, y left) with history, waypoints and goal.")
+    p.add_argument("path", help="dataset folder")
+    p.add_argument("--out", default="preview.png", help="PNG to write (default preview.png)")
+    p.add_argument("--n", type=int, default=6, help="samples to draw (default 6)")
+    p.add_argument("--split", choices=["train", "val", "test"], help="only this split")
+    p.add_argument("--seed", type=int, default=0, help="which samples (default 0)")
+    p.set_defaults(func=cmd_preview)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+    logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))

@@ -184,6 +184,7 @@ def run(
     write_manifest(staging, manifest)
     commit_output(staging, out_dir)
     resumed = len(entries) - len(todo)
+    log.info(_summary(manifest))
     return StageResult(STAGE, out_dir, False, manifest["counts"], _summary(manifest), manifest, resumed)
 
 

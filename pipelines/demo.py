@@ -3,7 +3,7 @@
     run(cfg, out_dir) -> StageResult
 
 Writes `out_dir/episodes/` (Episode folders drawn with OpenCV: a walk with a stop and a turn) and
-`out_dir/samples/` (shards + manifest), then validates the shards. Later stages join the demo here.
+`out_dir/samples/` (shards + manifest), validates the shards and draws `out_dir/preview.png`. Later stages join the demo here.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from socnav_data.errors import ValidationFailed
+from socnav_data.plots import contact_sheet, pick_rows
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
 from socnav_data.validate import validate
@@ -60,12 +61,13 @@ def run(cfg: Config, out_dir: Path, *, overwrite: bool = False, workers: int = 1
     report = validate(out_dir / "samples", workers=workers, progress=progress)
     if not report.ok:
         raise ValidationFailed(out_dir / "samples", report.problems)
+    preview = contact_sheet(pick_rows(out_dir / "samples", 6, seed=cfg.seed), out_dir / "preview.png")
     secs = time.perf_counter() - t0
     c = built.counts
     tags = " ".join(f"{k}={v}" for k, v in c.get("by_tag", {}).items())
     summary = (
         f"demo: episodes={built.manifest['stats']['episodes']} samples={c['total']} "
         + " ".join(f"{k}={v}" for k, v in c["by_split"].items())
-        + f" files={report.files} valid=yes [{tags}] in {secs:.1f}s -> {out_dir / 'samples'}"
+        + f" files={report.files} valid=yes [{tags}] in {secs:.1f}s -> {out_dir / 'samples'} (picture: {preview})"
     )
     return StageResult(STAGE, out_dir, built.skipped, c, summary, built.manifest)

@@ -70,3 +70,19 @@ def test_build_then_validate_prints_one_line_summaries(tmp_path, episodes_dir, c
 def test_validate_missing_path(tmp_path, capsys):
     assert main(["validate", str(tmp_path / "nothing")]) == 1
     assert "no such file or folder" in capsys.readouterr().err
+
+
+def test_preview_draws_a_png(tmp_path, episodes_dir, capsys):
+    import cv2
+
+    out = tmp_path / "ds"
+    assert main(["build-samples", str(episodes_dir), "--out", str(out), "--preset", "small", "-q"]) == 0
+    capsys.readouterr()
+    png = tmp_path / "p.png"
+    assert main(["preview", str(out), "--out", str(png), "--n", "4"]) == 0
+    assert capsys.readouterr().out.startswith("preview: 4 samples")
+    img = cv2.imread(str(png))
+    assert img.shape[0] == 4 * (18 + 120) and img.shape[1] > 6 * 120
+    (tmp_path / "empty").mkdir()
+    assert main(["preview", str(tmp_path / "empty"), "--out", str(png)]) == 1
+    assert "no samples to preview" in capsys.readouterr().err

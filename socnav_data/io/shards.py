@@ -286,3 +286,14 @@ def table_columns(table: pa.Table) -> dict[str, Any]:
         else:
             out[name] = col.to_pylist()
     return out
+
+
+def read_columns(path: Path, columns: list[str]) -> dict[str, list[Any]]:
+    """Whole columns of one shard as Python lists (for light columns: keys, tags)."""
+    table = open_shard(path).read(columns=columns)
+    return {c: table.column(c).to_pylist() for c in columns}
+
+
+def read_rows(path: Path, rows: list[int]) -> list[dict[str, Any]]:
+    """Rows of one shard by index, as dicts."""
+    return open_shard(path).read().take(pa.array(rows, pa.int64())).to_pylist()
