@@ -22,7 +22,7 @@ from socnav_data.episode import find_episodes, read_episode
 from socnav_data.errors import ConfigError, EpisodeError, SocnavError
 from socnav_data.io.shards import ShardWriter, iter_row_groups, write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, tree_digest, write_json_atomic, write_manifest
-from socnav_data.samples import SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
+from socnav_data.samples import GOAL_POLICIES, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SplitSpec, assign_splits
 
@@ -55,6 +55,12 @@ class Config:
             raise ConfigError(None, "samples.sample_rate_hz/step_s", "must be positive")
         if not 0 <= self.samples.goal_min_m <= self.samples.goal_max_m:
             raise ConfigError(None, "samples.goal_min_m/goal_max_m", "need 0 <= goal_min_m <= goal_max_m")
+        if not 0 <= self.samples.goal_min_s <= self.samples.goal_max_s:
+            raise ConfigError(None, "samples.goal_min_s/goal_max_s", "need 0 <= goal_min_s <= goal_max_s")
+        if self.samples.goal_policy not in GOAL_POLICIES:
+            raise ConfigError(None, "samples.goal_policy", f"'{self.samples.goal_policy}' is not one of {GOAL_POLICIES}")
+        if not 0 <= self.samples.arrived_share <= 1:
+            raise ConfigError(None, "samples.arrived_share", "must lie in [0, 1]")
 
 
 PRESETS: dict[str, Config] = {
@@ -63,6 +69,8 @@ PRESETS: dict[str, Config] = {
     "dense": Config(samples=replace(SampleSpec(), sample_rate_hz=2.0)),
     # Small files, for demos and tests: several shards and row groups even from little data.
     "small": Config(rows_per_file=40, row_group_rows=10),
+    # CityWalker's goal: a pose 5-50 s ahead on the same trajectory (its "next 50 poses" at 1 Hz).
+    "citywalker": Config(samples=replace(SampleSpec(), goal_policy="time_ahead", goal_min_s=5.0, goal_max_s=50.0)),
 }
 
 
@@ -190,6 +198,9 @@ def run(
 
 def _merge(cfg: Config, entries, infos, units_dir: Path, staging: Path) -> list[dict[str, Any]]:
     """Stream unit files, in episode-id order, into the final shards of each (family, split)."""
+    for stale in staging.iterdir():  # shards an interrupted earlier run left: rewritten from scratch
+        if stale.name != "_units":
+            shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
     groups: dict[tuple[str, str], list[str]] = {}
     for e in entries:
         info = infos.get(e["id"])

@@ -24,6 +24,7 @@ from .episode import Episode
 from .geometry import NS_PER_S, Pose2D, to_robot_frame, wrap_angle
 
 SAMPLE_SCHEMA = "sample.point_goal.v1"
+GOAL_POLICIES = ("path_distance", "time_ahead")
 
 
 @dataclass(frozen=True)
@@ -37,8 +38,14 @@ class SampleSpec:
     frame_tolerance_s: float = 0.25  # a history frame must lie this close to its nominal time
     max_pose_gap_s: float | None = None  # None: the episode's own max_gap_s
     min_future: int = 1  # anchors with fewer valid future waypoints are dropped (counted)
-    goal_min_m: float = 5.0  # goal path distance range (CityWalker draws from the next 50 poses)
+    # Goal policy: "path_distance" draws the goal's path distance from [goal_min_m, goal_max_m];
+    # "time_ahead" draws its time from [t + goal_min_s, t + goal_max_s] (CityWalker: the next 50 poses
+    # at 1 Hz).
+    goal_policy: str = "path_distance"
+    goal_min_m: float = 5.0
     goal_max_m: float = 50.0
+    goal_min_s: float = 5.0
+    goal_max_s: float = 50.0
     arrived_share: float = 0.1  # share of goals placed within the future horizon
     turn_threshold_rad: float = 0.5  # heading change over the horizon that tags a sample `turning`
     seed: int = 0
@@ -144,12 +151,25 @@ def windows(ep: Episode, spec: SampleSpec, stats: BuildStats) -> Iterator[Window
         )
 
 
+def _time_at_path(stamps: np.ndarray, path: np.ndarray, target: float) -> int:
+    """First time at which the cumulative path reaches `target` metres (flat where the agent stands)."""
+    k = int(np.searchsorted(path, target - 1e-9, side="left"))
+    if k <= 0:
+        return int(stamps[0])
+    if k >= path.shape[0]:
+        return int(stamps[-1])
+    seg = path[k] - path[k - 1]
+    frac = 0.0 if seg <= 0 else (target - path[k - 1]) / seg
+    return int(stamps[k - 1] + round(frac * (stamps[k] - stamps[k - 1])))
+
+
 def attach_goals(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iterator[Window]:
     """Draw each window's goal: a future pose of the same episode at a path distance from a range.
 
-    With probability `arrived_share` the goal lies within the future horizon (an "arrived" sample);
-    otherwise its path distance is drawn from [goal_min_m, goal_max_m] clipped to what remains of the
-    episode, and an episode end closer than `goal_min_m` becomes the goal itself.
+    With probability `arrived_share` the goal lies within the future horizon (an "arrived" sample).
+    Otherwise, by `goal_policy`: its path distance is drawn from [goal_min_m, goal_max_m], or its time
+    from [t + goal_min_s, t + goal_max_s], clipped to what remains of the episode; an episode end
+    closer than the minimum becomes the goal itself.
     """
     stamps = ep.poses.stamp_ns
     path = ep.poses.path_m()
@@ -163,22 +183,17 @@ def attach_goals(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iter
         last_ok = int(w.fut_ns[np.flatnonzero(w.fut_ok)[-1]])
         horizon = float(np.interp(last_ok - stamps[0], rel, path)) - s0
         if rng.random() < spec.arrived_share:
-            d = float(rng.uniform(0.0, max(horizon, 0.0)))
+            goal_ns = _time_at_path(stamps, path, s0 + float(rng.uniform(0.0, max(horizon, 0.0))))
+        elif spec.goal_policy == "time_ahead":
+            left_s = (int(stamps[-1]) - w.anchor_ns) / NS_PER_S
+            hi = min(spec.goal_max_s, left_s)
+            ahead_s = float(rng.uniform(spec.goal_min_s, hi)) if hi >= spec.goal_min_s else left_s
+            goal_ns = w.anchor_ns + int(round(ahead_s * NS_PER_S))
         else:
             hi = min(spec.goal_max_m, remaining)
             d = float(rng.uniform(spec.goal_min_m, hi)) if hi >= spec.goal_min_m else remaining
-        # First time at which the path reaches s0 + d (path is flat where the agent stands still).
-        target = s0 + d
-        k = int(np.searchsorted(path, target - 1e-9, side="left"))
-        if k <= 0:
-            goal_ns = int(stamps[0])
-        elif k >= path.shape[0]:
-            goal_ns = int(stamps[-1])
-        else:
-            seg = path[k] - path[k - 1]
-            frac = 0.0 if seg <= 0 else (target - path[k - 1]) / seg
-            goal_ns = int(stamps[k - 1] + round(frac * (stamps[k] - stamps[k - 1])))
-        goal_ns = max(goal_ns, w.anchor_ns)
+            goal_ns = _time_at_path(stamps, path, s0 + d)
+        goal_ns = min(max(goal_ns, w.anchor_ns), int(stamps[-1]))
         gx, gy, gyaw, ok = ep.poses.interpolate(np.array([goal_ns]), gap_s, edge_tolerance_s=0.0)
         if not ok[0]:  # the goal fell in a hole of the track: take the nearest pose after it
             k = min(int(np.searchsorted(stamps, goal_ns)), stamps.shape[0] - 1)
@@ -186,7 +201,8 @@ def attach_goals(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iter
             gx, gy, gyaw = ep.poses.x_m[k : k + 1], ep.poses.y_m[k : k + 1], ep.poses.yaw_rad[k : k + 1]
         w.goal = Pose2D(float(gx[0]), float(gy[0]), float(gyaw[0]))
         w.goal_ns = goal_ns
-        w.goal_path_m = max(d, 0.0)
+        # The path distance actually reached at the goal's time (equals d unless the goal was moved).
+        w.goal_path_m = max(float(np.interp(goal_ns - stamps[0], rel, path)) - s0, 0.0)
         w.goal_arrived = goal_ns <= last_ok
         yield w
 

@@ -100,6 +100,7 @@ def test_resume_reuses_finished_units_and_ignores_debris(tmp_path, episodes_dir)
     (units / ".walk_a1-x.parquet.tmp").write_bytes(b"PAR1 half")
     (staging / "sim").mkdir(parents=True)
     (staging / "sim" / ".train-00000.parquet.tmp").write_bytes(b"PAR1 half")
+    (staging / "sim" / "train-00099.parquet").write_bytes(b"from a run with another config")
     res = build_samples.run(CFG, [episodes_dir], out, progress=False)
     assert res.resumed == 1
     assert _tree_bytes(out) == _tree_bytes(clean)
@@ -183,3 +184,9 @@ def test_stationary_and_frame_times_survive_into_shards(tmp_path, episodes_dir):
         for stamp, ok in zip(r["history_stamp_ns"], r["history_mask"], strict=True):
             assert not ok or stamp in frame_times
     assert np.all(np.diff([r["history_stamp_ns"][-1] for r in rows]) > 0)
+
+
+def test_goal_policy_must_be_known():
+    with pytest.raises(ConfigError, match="goal_policy"):
+        replace(CFG, samples=replace(CFG.samples, goal_policy="nearest"))
+    assert build_samples.PRESETS["citywalker"].samples.goal_policy == "time_ahead"

@@ -144,3 +144,17 @@ def test_turning_tag_and_sample_rate(tmp_path):
     assert 12 in turning and 3 not in turning  # yaw at t+5 s exceeds 0.5 rad from anchor 12 on
     dense = list(build_samples(ep, replace(SampleSpec(), sample_rate_hz=2.0), "train"))
     assert len(dense) == pytest.approx(2 * len(recs), abs=2)
+
+
+def test_time_ahead_goal_policy(tmp_path):
+    ep = _straight(tmp_path, seconds=80)
+    spec = SampleSpec(goal_policy="time_ahead", goal_min_s=10.0, goal_max_s=30.0, arrived_share=0.0)
+    for r in build_samples(ep, spec, "train"):
+        ahead_s = (r["goal_stamp_ns"] - r["anchor_stamp_ns"]) / S
+        left_s = 80 - (r["anchor_stamp_ns"] - T0) / S
+        if left_s >= 10.0:
+            assert 10.0 - 1e-6 <= ahead_s <= 30.0 + 1e-6
+        else:
+            assert ahead_s == pytest.approx(left_s)
+        assert r["goal_xy_m"][0] == pytest.approx(ahead_s, abs=1e-6)  # 1 m/s straight ahead
+        assert r["goal_path_m"] == pytest.approx(ahead_s, abs=1e-6)
