@@ -17,6 +17,7 @@ from typing import Any
 from socnav_data.errors import ConfigError, SocnavError, ValidationFailed
 
 log = logging.getLogger("socnav")
+TRANSIENT_CODES = ("worker_died", "unexpected_error")
 
 
 def _coerce(text: str, current: Any) -> Any:
@@ -78,8 +79,13 @@ def cmd_build_samples(args: argparse.Namespace) -> int:
         return 0
     res = build_samples.run(cfg, [Path(p) for p in args.episodes], Path(args.out), overwrite=args.overwrite,
                             workers=args.workers, progress=not args.quiet)
-    for s in res.manifest.get("skipped", []) if not res.skipped else []:
+    skipped = res.manifest.get("skipped", [])
+    for s in skipped if not res.skipped else []:
         print(f"skipped {s['item']} [{s['code']}]: {s['reason']}", file=sys.stderr)
+    transient = [s["item"] for s in skipped if s["code"] in TRANSIENT_CODES]
+    if transient:
+        print(f"note: {len(transient)} item(s) failed for reasons that may pass on a retry "
+              f"({', '.join(transient[:5])}...): rerun with --overwrite", file=sys.stderr)
     print(res.summary)
     return 0
 

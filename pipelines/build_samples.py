@@ -20,11 +20,11 @@ from typing import Any
 from socnav_data.engine import run_items
 from socnav_data.episode import find_episodes, read_episode
 from socnav_data.errors import ConfigError, EpisodeError, SocnavError
-from socnav_data.io.shards import ShardWriter, iter_row_groups, write_rows_streaming
+from socnav_data.io.shards import ShardWriter, iter_row_groups, row_group_sizes, write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, tree_digest, write_json_atomic, write_manifest
 from socnav_data.samples import GOAL_POLICIES, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
-from socnav_data.splits import SplitSpec, assign_splits
+from socnav_data.splits import SPLITS, SplitSpec, assign_splits
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
 
@@ -59,6 +59,8 @@ class Config:
             raise ConfigError(None, "samples.goal_min_s/goal_max_s", "need 0 <= goal_min_s <= goal_max_s")
         if self.samples.goal_policy not in GOAL_POLICIES:
             raise ConfigError(None, "samples.goal_policy", f"'{self.samples.goal_policy}' is not one of {GOAL_POLICIES}")
+        if self.samples.seed < 0 or self.splits.seed < 0:
+            raise ConfigError(None, "samples.seed/splits.seed", "seeds must be non-negative integers")
         if not 0 <= self.samples.arrived_share <= 1:
             raise ConfigError(None, "samples.arrived_share", "must lie in [0, 1]")
 
@@ -109,6 +111,17 @@ def _build_unit(unit: _Unit) -> dict[str, Any]:
     }
     write_json_atomic(out.with_suffix(".json"), info)
     return info
+
+
+def _unit_done(path: Path, stats_path: Path) -> bool:
+    """A unit an earlier run finished: its stats exist and its file opens with that many rows."""
+    if not (stats_path.is_file() and path.is_file()):
+        return False
+    try:
+        expected = json.loads(stats_path.read_text())["samples"]
+        return sum(row_group_sizes(path)) == expected
+    except (OSError, ValueError, KeyError, SocnavError):
+        return False  # a damaged unit is rebuilt
 
 
 def _scan(paths: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, str]]]:
@@ -167,6 +180,10 @@ def run(
                           "point build-samples at Episode folders (holding episode.json)")
 
     splits = assign_splits((e["recording_id"] for e in entries), cfg.splits)
+    empty = [name for name in SPLITS if getattr(cfg.splits, name) > 0 and name not in splits.values()]
+    if empty:
+        log.warning("no recording fell into split(s) %s (%d recordings); set splits.seed or the shares",
+                    ", ".join(empty), len(splits))
     staging = partial_dir(out_dir)
     units_dir = staging / "_units" / chash[:16]
     units_dir.mkdir(parents=True, exist_ok=True)
@@ -174,26 +191,37 @@ def run(
     for e in entries:
         path = units_dir / f"{e['id']}-{e['sha256'][:16]}.parquet"
         stats_path = path.with_suffix(".json")
-        if stats_path.is_file() and path.is_file():  # finished by an earlier, interrupted run
+        if _unit_done(path, stats_path):  # finished by an earlier, interrupted run
             infos[e["id"]] = json.loads(stats_path.read_text())
             continue
         unit = _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows)
         todo.append((e["id"], unit))
+    dirs = {e["id"]: e["dir"] for e in entries}
     for res in run_items(_build_unit, todo, workers=workers, desc="episodes", progress=progress):
         if res.ok:
             infos[res.item_id] = res.value
         else:
-            skipped.append({"item": res.item_id, "code": res.code, "reason": res.message})
-            log.warning("skipped %s: %s", res.item_id, res.message)
+            reason = _relative(res.message, dirs[res.item_id])
+            skipped.append({"item": res.item_id, "code": res.code, "reason": reason})
+            log.warning("skipped %s: %s", res.item_id, reason)
 
     files = _merge(cfg, entries, infos, units_dir, staging)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
+    manifest["stats"]["empty_splits"] = empty
     shutil.rmtree(staging / "_units")
     write_manifest(staging, manifest)
     commit_output(staging, out_dir)
     resumed = len(entries) - len(todo)
     log.info(_summary(manifest))
     return StageResult(STAGE, out_dir, False, manifest["counts"], _summary(manifest), manifest, resumed)
+
+
+def _relative(message: str, episode_dir: Path) -> str:
+    """A skip reason without the folder the episodes were read from (manifests hold no such paths)."""
+    for prefix in {str(episode_dir.resolve().parent), str(episode_dir.parent)}:
+        if prefix not in ("", "."):
+            message = message.replace(prefix + "/", "")
+    return message
 
 
 def _merge(cfg: Config, entries, infos, units_dir: Path, staging: Path) -> list[dict[str, Any]]:
@@ -256,7 +284,9 @@ def _summary(manifest: dict[str, Any], skipped: bool = False) -> str:
     c = manifest["counts"]
     splits = " ".join(f"{k}={v}" for k, v in c.get("by_split", {}).items())
     head = "build_samples (up to date)" if skipped else "build_samples"
+    empty = manifest["stats"].get("empty_splits") or []
+    note = f" (no recording in {', '.join(empty)}: set splits.seed or the shares)" if empty else ""
     return (
         f"{head}: samples={c['total']} episodes={manifest['stats']['episodes']} files={len(manifest['files'])} "
-        f"{splits} skipped={len(manifest['skipped'])}"
+        f"{splits} skipped={len(manifest['skipped'])}{note}"
     )

@@ -8,11 +8,14 @@ Writes `out_dir/episodes/` (Episode folders drawn with OpenCV: a walk with a sto
 
 from __future__ import annotations
 
+import json
+import shutil
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from socnav_data.errors import ValidationFailed
+from socnav_data.manifest import write_json_atomic
 from socnav_data.plots import contact_sheet, pick_rows
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
@@ -40,23 +43,39 @@ class Config:
 
 PRESETS = {
     "default": Config(),
-    "tiny": Config(recordings=2, episodes_per_recording=1, walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0)),
+    "tiny": Config(
+        recordings=2, episodes_per_recording=1, walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0),
+        samples=replace(build_samples.PRESETS["small"], splits=SplitSpec(0.5, 0.5, 0.0, seed=2)),  # one train, one val
+    ),
 }
+
+
+def _episodes(cfg: Config, folder: Path, overwrite: bool) -> list[Path]:
+    """The demo's Episode folders, regenerated when the demo config changed (or on `overwrite`)."""
+    spec = {"recordings": cfg.recordings, "episodes_per_recording": cfg.episodes_per_recording,
+            "seed": cfg.seed, "walk": asdict(cfg.walk)}
+    stamp = folder / "_demo.json"
+    if folder.exists() and (overwrite or not stamp.is_file() or json.loads(stamp.read_text()) != spec):
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for r in range(cfg.recordings):
+        for e in range(cfg.episodes_per_recording):
+            ep_id = f"demo_r{r:02d}_e{e:02d}"
+            if not (folder / ep_id / "episode.json").is_file():
+                make_episode(folder, ep_id, seed=cfg.seed * 1000 + r * 100 + e, spec=cfg.walk,
+                             recording_id=f"demo_rec_{r:02d}", overwrite=True)
+            paths.append(folder / ep_id)
+    write_json_atomic(stamp, spec)
+    return paths
 
 
 def run(cfg: Config, out_dir: Path, *, overwrite: bool = False, workers: int = 1, progress: bool = True) -> StageResult:
     """Build, shard and validate the demo dataset under `out_dir`; raises `ValidationFailed` on problems."""
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    episodes_dir = out_dir / "episodes"
-    episodes_dir.mkdir(parents=True, exist_ok=True)
-    for r in range(cfg.recordings):
-        for e in range(cfg.episodes_per_recording):
-            ep_id = f"demo_r{r:02d}_e{e:02d}"
-            if not (episodes_dir / ep_id / "episode.json").is_file():
-                make_episode(episodes_dir, ep_id, seed=cfg.seed * 1000 + r * 100 + e, spec=cfg.walk,
-                             recording_id=f"demo_rec_{r:02d}", overwrite=True)
-    built = build_samples.run(cfg.samples, [episodes_dir], out_dir / "samples", overwrite=overwrite,
+    episodes = _episodes(cfg, out_dir / "episodes", overwrite)
+    built = build_samples.run(cfg.samples, episodes, out_dir / "samples", overwrite=overwrite,
                               workers=workers, progress=progress)
     report = validate(out_dir / "samples", workers=workers, progress=progress)
     if not report.ok:

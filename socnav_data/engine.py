@@ -12,6 +12,7 @@ import multiprocessing as mp
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -72,28 +73,66 @@ def run_items(
                 bar.update(1)
                 yield res
             return
-        # spawn, not fork: the parent may hold pyarrow/torch thread pools that fork would corrupt.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            done: dict[int, ItemResult[R]] = {}
-            pending: dict[Future[Any], int] = {}
-            next_submit, next_yield = 0, 0
-            # Bounded in-flight window keeps memory flat and still yields in input order.
-            window = workers * 2
-            while next_yield < len(items):
-                while next_submit < len(items) and len(pending) < window:
-                    item_id, item = items[next_submit]
-                    pending[pool.submit(_call, fn, item_id, item)] = next_submit
-                    next_submit += 1
-                finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    idx = pending.pop(fut)
-                    try:
-                        done[idx] = fut.result()
-                    except Exception as exc:  # the worker process itself died
-                        done[idx] = ItemResult(items[idx][0], False, code="worker_died", message=str(exc))
-                    bar.update(1)
-                while next_yield in done:
-                    yield done.pop(next_yield)
-                    next_yield += 1
+        yield from _run_pool(fn, items, workers, bar)
     finally:
         bar.close()
+
+
+def _new_pool(workers: int) -> ProcessPoolExecutor:
+    # spawn, not fork: the parent may hold pyarrow/torch thread pools that fork would corrupt.
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+
+def _run_alone(fn: Callable[[T], R], item_id: str, item: T) -> ItemResult[R]:
+    """Run one item in a pool of its own: the way to tell which item kills its worker process."""
+    with _new_pool(1) as pool:
+        try:
+            return pool.submit(_call, fn, item_id, item).result()
+        except BrokenProcessPool as exc:
+            return ItemResult(item_id, False, code="worker_died",
+                              message=f"{item_id}: the worker process died (crash or out of memory): {exc}")
+
+
+def _run_pool(fn: Callable[[T], R], items: Sequence[tuple[str, T]], workers: int, bar: tqdm) -> Iterator[ItemResult[R]]:
+    """The process-pool path of `run_items`, in input order, surviving worker crashes.
+
+    A worker that dies (segfault in native code, OOM kill) breaks the whole pool and fails every item
+    in flight. Those items are then rerun one at a time in pools of their own, so only the item that
+    crashes again is recorded as `worker_died`; a fresh pool takes the rest.
+    """
+    done: dict[int, ItemResult[R]] = {}
+    pending: dict[Future[Any], int] = {}
+    next_submit, next_yield = 0, 0
+    window = workers * 2  # bounded in-flight window: memory stays flat, results still come in order
+    pool = _new_pool(workers)
+    try:
+        while next_yield < len(items):
+            broken = False
+            while next_submit < len(items) and len(pending) < window and not broken:
+                item_id, item = items[next_submit]
+                try:
+                    pending[pool.submit(_call, fn, item_id, item)] = next_submit
+                    next_submit += 1
+                except BrokenProcessPool:
+                    broken = True
+            if pending and not broken:
+                finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    try:
+                        done[pending[fut]] = fut.result()
+                        pending.pop(fut)
+                        bar.update(1)
+                    except BrokenProcessPool:
+                        broken = True
+            if broken:
+                pool.shutdown(wait=True, cancel_futures=True)
+                for idx in sorted(pending.values()):
+                    done[idx] = _run_alone(fn, *items[idx])
+                    bar.update(1)
+                pending.clear()
+                pool = _new_pool(workers)
+            while next_yield in done:
+                yield done.pop(next_yield)
+                next_yield += 1
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .episode import Episode
-from .geometry import NS_PER_S, Pose2D, to_robot_frame, wrap_angle
+from .geometry import NS_PER_S, Pose2D, stationary_spans, to_robot_frame, wrap_angle
 
 SAMPLE_SCHEMA = "sample.point_goal.v1"
 GOAL_POLICIES = ("path_distance", "time_ahead")
@@ -48,6 +48,9 @@ class SampleSpec:
     goal_max_s: float = 50.0
     arrived_share: float = 0.1  # share of goals placed within the future horizon
     turn_threshold_rad: float = 0.5  # heading change over the horizon that tags a sample `turning`
+    # Episodes whose converter tagged no stationary spans get them detected from the poses:
+    stationary_max_speed_mps: float = 0.1
+    stationary_min_s: float = 1.0
     seed: int = 0
 
 
@@ -208,8 +211,13 @@ def attach_goals(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iter
 
 
 def attach_tags(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iterator[Window]:
-    """Tag windows: episode spans containing the anchor (e.g. `stationary`), turning, padding, arrived."""
+    """Tag windows: episode spans containing the anchor (e.g. `stationary`, detected from the poses
+    when the episode has none), turning, padding, arrived."""
     spans = [(t.name, t.start_ns, t.end_ns) for t in ep.meta.tags]
+    if not any(name == "stationary" for name, _, _ in spans):
+        p = ep.poses
+        spans += [("stationary", a, b) for a, b in stationary_spans(
+            p.stamp_ns, p.x_m, p.y_m, spec.stationary_max_speed_mps, spec.stationary_min_s)]
     for w in items:
         tags = {name for name, a, b in spans if a <= w.anchor_ns <= b}
         ok_yaw = w.fut_yaw[w.fut_ok]

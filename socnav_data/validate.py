@@ -22,13 +22,14 @@ from .engine import run_items
 from .errors import SocnavError
 from .io.images import ImageError, looks_like_jpeg
 from .io.jpeg import decode_rgb
-from .io.shards import SHARD_SUFFIX, open_shard
-from .manifest import MANIFEST_NAME, read_manifest, sha256_file
+from .io.shards import SHARD_SUFFIX, column_numpy, open_shard
+from .manifest import MANIFEST_NAME, canonical_json, read_manifest, sha256_file, sha256_text
 from .schemas import arrow_schema, binary_fields
 from .splits import overlapping_recordings
 from .table_checks import table_checker
 
 IMAGE_MODES = ("decode", "header", "none")
+ROW_SCHEMAS = ("sample.point_goal.v1",)
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ def _check_file(task: _FileTask) -> FileReport:
         if digest != exp["sha256"]:
             add(Problem(rel, None, None, f"sha256 {digest[:12]}… differs from the manifest's {exp['sha256'][:12]}…"))
     try:
-        pf = open_shard(path)
+        pf = open_shard(path, verify_checksums=True)
     except SocnavError as exc:
         add(Problem(rel, None, None, exc.reason))
         return rep
@@ -126,13 +127,69 @@ def _check_file(task: _FileTask) -> FileReport:
     for g in range(pf.num_row_groups):
         try:
             table = pf.read_row_group(g, columns=usable)
-        except (OSError, pa.ArrowException) as exc:
-            add(Problem(rel, None, None, f"row group {g} unreadable: {exc}"))
-            continue
+        except (OSError, pa.ArrowException):
+            table = _readable_part(pf, g, usable, rel, add)
+            if table is None:
+                continue
         _check_rows(task, rel, table, binary, checker, file_family, file_split, rep)
     if exp is not None and rep.rows != exp["samples"]:
         add(Problem(rel, None, None, f"{rep.rows} rows, manifest says {exp['samples']}"))
     return rep
+
+
+def _readable_part(pf, g: int, columns: list[str], rel: str, add) -> pa.Table | None:
+    """Row group `g` without its unreadable columns, each of those reported (e.g. a page whose
+    checksum fails: changed bytes); None when not even the keys can be read."""
+    good, keys = [], None
+    for c in columns:
+        try:
+            col = pf.read_row_group(g, columns=[c])
+            good.append(c)
+            if c == "key":
+                keys = col.column("key").to_pylist()
+        except (OSError, pa.ArrowException) as exc:
+            where = f" (rows {keys[0]} .. {keys[-1]})" if keys else ""
+            add(Problem(rel, keys[0] if keys else None, c, f"row group {g}{where} unreadable: {exc}"))
+    if "key" not in good:
+        return None
+    return pf.read_row_group(g, columns=good)
+
+
+def _semantic_problems(table: pa.Table, keys: list) -> list[tuple[int, str, str]]:
+    """Rules JSON Schema cannot say: masked slots hold zeros, o_t is present at the origin, times agree."""
+    # Columns with nulls are left to the schema checks (which report the nulls).
+    names = {n for n in table.column_names if table.column(n).null_count == 0}
+    out: list[tuple[int, str, str]] = []
+
+    def col(name: str) -> np.ndarray:
+        return column_numpy(table.column(name))
+
+    for prefix in ("history", "future"):
+        if f"{prefix}_mask" not in names:
+            continue
+        mask = col(f"{prefix}_mask").astype(bool)
+        for name in (f"{prefix}_xy_m", f"{prefix}_yaw_rad"):
+            if name in names:
+                vals = col(name).reshape(mask.shape[0], mask.shape[1], -1)
+                for row in np.flatnonzero(np.any((vals != 0) & ~mask[:, :, None], axis=(1, 2))):
+                    out.append((int(row), name, "masked slot holds a non-zero value"))
+    if "history_mask" in names:
+        for row in np.flatnonzero(~col("history_mask")[:, -1].astype(bool)):
+            out.append((int(row), "history_mask", "the current observation o_t (slot 5) is masked"))
+    if {"history_xy_m", "history_yaw_rad"} <= names:
+        off = np.abs(col("history_xy_m")[:, -1, :]).max(axis=1) + np.abs(col("history_yaw_rad")[:, -1])
+        for row in np.flatnonzero(off > 1e-6):
+            out.append((int(row), "history_xy_m", "slot 5 is not the origin of the robot frame at t"))
+    if {"history_stamp_ns", "anchor_stamp_ns"} <= names:
+        for row in np.flatnonzero(col("history_stamp_ns")[:, -1] != col("anchor_stamp_ns")):
+            out.append((int(row), "history_stamp_ns", "slot 5 time differs from anchor_stamp_ns"))
+    if {"future_stamp_ns", "anchor_stamp_ns"} <= names:
+        for row in np.flatnonzero(col("future_stamp_ns")[:, 0] <= col("anchor_stamp_ns")):
+            out.append((int(row), "future_stamp_ns", "first waypoint is not after o_t"))
+    if {"goal_stamp_ns", "anchor_stamp_ns"} <= names:
+        for row in np.flatnonzero(col("goal_stamp_ns") < col("anchor_stamp_ns")):
+            out.append((int(row), "goal_stamp_ns", "goal lies before o_t"))
+    return out
 
 
 def _count(table: pa.Table, column: str) -> Counter:
@@ -156,6 +213,8 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
     for v in checker(table):
         for row in v.rows:
             add(Problem(rel, keys[int(row)], v.field, v.message))
+    for row, fld, msg in _semantic_problems(table, keys):
+        add(Problem(rel, keys[row], fld, msg))
     for column, expected in (("family", file_family), ("split", file_split)):
         if expected is None or column not in names:
             continue
@@ -243,7 +302,15 @@ def validate(
     expected: dict[str, dict[str, Any]] = {}
     if manifest is not None:
         expected = {f["path"]: f for f in manifest["files"]}
-        schema_name = manifest.get("kind", schema_name)
+        kind = manifest.get("kind", schema_name)
+        if kind not in ROW_SCHEMAS:
+            problems.append(Problem(MANIFEST_NAME, None, "kind", f"'{kind}' is not a shard kind this validator knows "
+                                    f"({', '.join(ROW_SCHEMAS)}); checking as {schema_name}"))
+        else:
+            schema_name = kind
+        if sha256_text(canonical_json(manifest["config"])) != manifest["config_hash"]:
+            problems.append(Problem(MANIFEST_NAME, None, "config_hash", "does not match the manifest's config "
+                                    "(config edited after the run?)"))
         for rel in sorted(set(expected) - set(rels)):
             problems.append(Problem(rel, None, None, "listed in the manifest but missing on disk"))
         for rel in sorted(set(rels) - set(expected)):

@@ -1,5 +1,6 @@
 """The build_samples stage: contract (validates, rerun skipped, overwrite identical, resume), failures."""
 
+import json
 import os
 import shutil
 import signal
@@ -17,6 +18,7 @@ from pipelines._stage import partial_dir
 from socnav_data.errors import ConfigError, OutputExistsError
 from socnav_data.manifest import read_manifest
 from socnav_data.samples import SampleSpec
+from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import make_episode
 from socnav_data.validate import validate
 
@@ -79,7 +81,8 @@ def test_bad_episode_is_skipped_with_a_reason(tmp_path, episodes_dir):
     res = build_samples.run(CFG, [eps], tmp_path / "out", progress=False)
     skipped = res.manifest["skipped"]
     assert [s["item"] for s in skipped] == ["walk_a1"]
-    assert skipped[0]["code"] == "bad_episode" and "poses.npz" in skipped[0]["reason"]
+    assert skipped[0]["code"] == "bad_episode" and skipped[0]["reason"].startswith("walk_a1/poses.npz: ")
+    assert str(tmp_path) not in json.dumps(res.manifest)  # no absolute paths: same bytes wherever it ran
     assert set(res.manifest["stats"]["samples_per_episode"]) == {"walk_a0", "walk_b0"}
     assert validate(tmp_path / "out", progress=False).ok
 
@@ -97,6 +100,11 @@ def test_resume_reuses_finished_units_and_ignores_debris(tmp_path, episodes_dir)
     unit = build_samples._Unit(str(e["dir"]), str(units / f"{e['id']}-{e['sha256'][:16]}.parquet"), "train",
                                CFG.samples, CFG.row_group_rows)
     build_samples._build_unit(unit)
+    # A unit whose stats say done but whose file is damaged (a crash before the data reached disk).
+    e2 = entries[2]
+    damaged = units / f"{e2['id']}-{e2['sha256'][:16]}.parquet"
+    damaged.write_bytes(b"PAR1")
+    damaged.with_suffix(".json").write_text('{"samples": 12}')
     (units / ".walk_a1-x.parquet.tmp").write_bytes(b"PAR1 half")
     (staging / "sim").mkdir(parents=True)
     (staging / "sim" / ".train-00000.parquet.tmp").write_bytes(b"PAR1 half")
@@ -190,3 +198,11 @@ def test_goal_policy_must_be_known():
     with pytest.raises(ConfigError, match="goal_policy"):
         replace(CFG, samples=replace(CFG.samples, goal_policy="nearest"))
     assert build_samples.PRESETS["citywalker"].samples.goal_policy == "time_ahead"
+
+
+def test_an_empty_split_is_reported(tmp_path, episodes_dir):
+    cfg = replace(CFG, splits=SplitSpec(0.5, 0.5, 0.0, seed=0))
+    res = build_samples.run(cfg, [episodes_dir], tmp_path / "out", progress=False)
+    assert set(res.manifest["splits"].values()) == {"train"}  # seed 0 puts both recordings in train
+    assert res.manifest["stats"]["empty_splits"] == ["val"]
+    assert "no recording in val" in res.summary

@@ -210,8 +210,11 @@ def test_state_dict_restores_seed_and_epoch_and_set_epoch_clears_position(root, 
     other.load_state_dict(json.loads(json.dumps(ds.state_dict(0))))  # as through a checkpoint
     assert _keys(other) == order
     other.load_state_dict(ds.state_dict(10))
+    other.set_epoch(2)  # the usual loop calls set_epoch(epoch) after loading: the resume point holds
     assert _keys(other) == order[10:]
-    other.set_epoch(2)  # a new (here: the same) epoch starts from its beginning
+    other.set_epoch(3)  # another epoch starts from its beginning
+    assert _keys(other) != order and sorted(_keys(other)) == sorted(order)
+    other.set_epoch(2)
     assert _keys(other) == order
 
 
@@ -469,3 +472,27 @@ def test_batched_mode_resumes_exactly(root):
         fresh = ShardDataset(root, **kw)
         fresh.load_state_dict(ShardDataset(root, **kw).state_dict(sum(map(len, full[:k])), num_workers=WORKERS))
         assert _batched_keys(fresh, WORKERS) == full[k:], k
+
+
+def test_persistent_workers_follow_set_epoch_and_resume(root):
+    kw = dict(shuffle=True, seed=1, buffer_size=16, decode=False, batch_size=BATCH)
+    expected = {}
+    for epoch in range(3):
+        ref = ShardDataset(root, **kw)
+        ref.set_epoch(epoch)
+        expected[epoch] = _flat(_loader_batches(ref, WORKERS))
+    ds = ShardDataset(root, **kw)
+    loader = DataLoader(ds, batch_size=BATCH, num_workers=WORKERS, persistent_workers=True, collate_fn=_collate_keys)
+    for epoch in range(3):
+        ds.set_epoch(epoch)
+        assert [k for _, keys in loader for k in keys] == expected[epoch], epoch
+    # Resuming with persistent workers: the resumed epoch continues, the next one is whole.
+    state = ds.state_dict(12)
+    assert state["num_workers"] == WORKERS  # recorded by the workers themselves
+    ds2 = ShardDataset(root, **kw)
+    loader2 = DataLoader(ds2, batch_size=BATCH, num_workers=WORKERS, persistent_workers=True, collate_fn=_collate_keys)
+    ds2.load_state_dict(state)
+    ds2.set_epoch(state["epoch"])
+    assert [k for _, keys in loader2 for k in keys] == expected[2][12:]
+    ds2.set_epoch(0)
+    assert [k for _, keys in loader2 for k in keys] == expected[0]

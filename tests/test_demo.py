@@ -40,3 +40,19 @@ def test_full_demo_twice_gives_identical_shards(tmp_path):
     assert _shard_bytes(outs[0]) == _shard_bytes(outs[1])
     report = validate(outs[0], progress=False)
     assert report.ok and report.samples > 300
+
+
+def test_demo_regenerates_episodes_when_its_config_changes(tmp_path):
+    from dataclasses import replace
+
+    from pipelines import demo
+
+    tiny = demo.PRESETS["tiny"]
+    first = demo.run(tiny, tmp_path / "d", progress=False)
+    assert first.manifest["stats"]["episodes"] == 2
+    longer = replace(tiny, recordings=3, walk=replace(tiny.walk, duration_s=25.0))
+    second = demo.run(longer, tmp_path / "d", overwrite=True, progress=False)
+    assert second.manifest["stats"]["episodes"] == 3
+    assert second.counts["total"] > first.counts["total"]
+    assert sorted(p.name for p in (tmp_path / "d" / "episodes").iterdir() if p.is_dir()) == [
+        "demo_r00_e00", "demo_r01_e00", "demo_r02_e00"]

@@ -28,3 +28,20 @@ def test_failures_are_recorded_and_the_rest_goes_on(workers):
 def test_unknown_engine_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown engine"):
         list(run_items(_work, [("a", 1)], engine="spark"))
+
+
+def _crash_on_2(x: int) -> int:
+    if x == 2:
+        import os
+
+        os._exit(1)  # the worker process dies, as on a segfault or an OOM kill
+    return x + 100
+
+
+def test_a_crashing_worker_fails_only_its_own_item():
+    items = [(f"i{x}", x) for x in range(7)]
+    res = list(run_items(_crash_on_2, items, workers=2, progress=False))
+    assert [r.item_id for r in res] == [f"i{x}" for x in range(7)]
+    assert [r.item_id for r in res if not r.ok] == ["i2"]
+    assert res[2].code == "worker_died" and "died" in res[2].message
+    assert [r.value for r in res if r.ok] == [100, 101, 103, 104, 105, 106]

@@ -158,3 +158,12 @@ def test_time_ahead_goal_policy(tmp_path):
             assert ahead_s == pytest.approx(left_s)
         assert r["goal_xy_m"][0] == pytest.approx(ahead_s, abs=1e-6)  # 1 m/s straight ahead
         assert r["goal_path_m"] == pytest.approx(ahead_s, abs=1e-6)
+
+
+def test_stationary_spans_are_detected_when_the_episode_has_none(tmp_path):
+    s = np.concatenate([np.arange(100) / 10, np.full(100, 10.0), 10 + np.arange(101) / 10])
+    n = s.shape[0]
+    ep = _episode(tmp_path, s, np.zeros(n), np.zeros(n))  # no tags, as from a converter that adds none
+    assert not ep.meta.tags
+    stopped = {int(r["key"].split("/")[1]) for r in build_samples(ep, SampleSpec(), "train") if "stationary" in r["tags"]}
+    assert stopped == set(range(10, 21))

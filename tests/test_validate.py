@@ -230,12 +230,15 @@ def test_changed_byte_in_a_jpeg(ds: Path, capsys) -> None:
 
     problems = check(ds)
     assert_found(problems, TRAIN1, None, None, "sha256")
-    assert not find(problems, TRAIN1, text="size"), "same size: only the digest can tell"
-    assert not find(problems, TRAIN1, text="readable")
+    assert not find(problems, TRAIN1, text="size"), "same size: only the digest and page checksums can tell"
+    # The page checksum locates the change: its column, and the keys of its row group.
+    located = [p for p in problems if p.field and p.field.startswith("obs_jpeg_") and "CRC" in p.message]
+    assert len(located) == 1 and located[0].key is not None
     assert {p.shard for p in problems} == {TRAIN1}
 
     lines = assert_cli_fails(ds, capsys, len(problems))
     assert_cli_line(lines, TRAIN1, text="sha256")
+    assert_cli_line(lines, TRAIN1, key=located[0].key, field=located[0].field, text="CRC")
 
 
 def test_missing_and_extra_column(ds: Path, capsys) -> None:
@@ -581,3 +584,35 @@ def test_split_overlap_names_the_offending_file_and_a_key(ds):
     found = find(problems, VAL, cell(t, "key", 0), "recording_id", "this file holds it as val")
     assert found and "['train', 'val']" in found[0].message
     assert not find(problems, TRAIN0, _ANY, "recording_id")  # the manifest says rec_00 is train
+
+
+def test_masks_and_the_origin_must_be_consistent(ds):
+    t = read_shard(ds, VAL)
+    masks = t.column("history_mask").to_pylist()
+    masked_row = next(i for i, m in enumerate(masks) if not m[0])
+    hist = t.column("history_xy_m").to_pylist()
+    hist[masked_row][0] = [5.0, 5.0]  # a masked slot holding a position
+    hist[masked_row + 1][5] = [1.0, 0.0]  # o_t not at the origin of its own frame
+    t = t.set_column(t.schema.get_field_index("history_xy_m"), SCHEMA.field("history_xy_m"),
+                     pa.array(hist, type=SCHEMA.field("history_xy_m").type))
+    t = set_cell(t, "goal_stamp_ns", masked_row + 2, cell(t, "anchor_stamp_ns", masked_row + 2) - 1)
+    write_shard(ds, VAL, t)
+    reseal(ds, VAL)
+    problems = check(ds, images="none")
+    got = {(p.key, p.field) for p in problems}
+    assert got == {
+        (cell(t, "key", masked_row), "history_xy_m"),
+        (cell(t, "key", masked_row + 1), "history_xy_m"),
+        (cell(t, "key", masked_row + 2), "goal_stamp_ns"),
+    }, "\n".join(map(str, problems))
+
+
+def test_manifest_config_and_kind_are_checked(ds):
+    manifest = load_manifest(ds)
+    manifest["config"]["samples"]["sample_rate_hz"] = 5.0  # edited after the run
+    manifest["kind"] = "sample.mystery.v9"
+    save_manifest(ds, manifest)
+    problems = check(ds, images="none")
+    assert_found(problems, MANIFEST_NAME, None, "config_hash", "does not match")
+    assert_found(problems, MANIFEST_NAME, None, "kind", "sample.mystery.v9")
+    assert len(problems) == 2

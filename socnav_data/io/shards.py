@@ -50,7 +50,18 @@ def _write_options(schema_name: str) -> dict[str, Any]:
         "compression": {n: ("none" if n in binary else "zstd") for n in names},
         "write_statistics": [n for n in names if n not in binary],
         "use_dictionary": [n for n in names if n not in binary],
+        # CRC32 per page: a changed byte is then located to its column and row group on reading.
+        "write_page_checksum": True,
     }
+
+
+def _fsync(path: Path) -> None:
+    """Flush a written file to disk before it is renamed into place (a crash then leaves it whole)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> int:
@@ -59,11 +70,7 @@ def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         pq.write_table(table, tmp, row_group_size=row_group_rows, **_write_options(schema_name))
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        _fsync(tmp)
         os.replace(tmp, path)
     except (OSError, pa.ArrowException) as exc:
         tmp.unlink(missing_ok=True)
@@ -229,6 +236,7 @@ def write_rows_streaming(
             if batch:
                 writer.write_table(rows_to_table(batch, schema_name))
                 n += len(batch)
+        _fsync(tmp)
         os.replace(tmp, path)
     except (OSError, pa.ArrowException) as exc:
         tmp.unlink(missing_ok=True)
@@ -239,10 +247,13 @@ def write_rows_streaming(
     return n
 
 
-def open_shard(path: Path) -> pq.ParquetFile:
-    """Open a shard, raising `ShardError` for a file that is not complete Parquet."""
+def open_shard(path: Path, verify_checksums: bool = False) -> pq.ParquetFile:
+    """Open a shard, raising `ShardError` for a file that is not complete Parquet.
+
+    `verify_checksums` makes every page read check its CRC (written by our writers).
+    """
     try:
-        return pq.ParquetFile(path)
+        return pq.ParquetFile(path, page_checksum_verification=verify_checksums)
     except FileNotFoundError as exc:
         raise ShardError(path, None, "file missing") from exc
     except (OSError, pa.ArrowException) as exc:

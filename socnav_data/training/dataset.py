@@ -95,12 +95,24 @@ class ShardDataset(IterableDataset):
         if not 0 <= rank < world_size:
             raise ConfigError(None, "rank", f"rank {rank} not in [0, {world_size})")
         self.split, self.shuffle, self.buffer_size = split, shuffle, buffer_size
-        self.seed, self.decode = seed, decode
+        self.decode = decode
         self.rank, self.world_size = rank, world_size
         self.batch_size, self.drop_last, self.batched = batch_size, drop_last, batched
-        self.epoch = 0
-        self._start = 0  # position to resume from, set by load_state_dict
-        self._num_workers: int | None = None  # as recorded in a loaded state
+        # Epoch, resume position, seed and worker count live in shared memory: DataLoader workers,
+        # persistent ones included, see set_epoch/load_state_dict made in the main process after
+        # they started, and the workers record how many of them there are for state_dict.
+        self._shared = torch.tensor([0, 0, seed, -1, -1], dtype=torch.int64).share_memory_()
+
+    # Slots of self._shared:
+    _EPOCH, _START, _SEED, _SEEN_WORKERS, _SAVED_WORKERS = range(5)
+
+    @property
+    def epoch(self) -> int:
+        return int(self._shared[self._EPOCH])
+
+    @property
+    def seed(self) -> int:
+        return int(self._shared[self._SEED])
 
     def __len__(self) -> int:
         """Samples this rank yields in one epoch (ranks may differ by up to a few row groups)."""
@@ -108,11 +120,19 @@ class ShardDataset(IterableDataset):
 
     # -- resumable state -------------------------------------------------------------------------
     def set_epoch(self, epoch: int) -> None:
-        """Start epoch `epoch` from its beginning (clears a loaded resume position)."""
-        self.epoch, self._start = epoch, 0
+        """Use epoch `epoch`'s order from the next pass on (call it before each epoch, as with
+        DistributedSampler). Another epoch starts from its beginning; the epoch of a loaded state
+        keeps its resume position, so `load_state_dict` then `set_epoch(state["epoch"])` resumes."""
+        if epoch != self.epoch:
+            self._shared[self._EPOCH], self._shared[self._START] = epoch, 0
 
     def state_dict(self, position: int, num_workers: int | None = None) -> dict[str, Any]:
-        """State to save: epoch, samples the DataLoader has yielded in it, and the layout it used."""
+        """State to save: epoch, samples the DataLoader has yielded in it, and the layout it used.
+
+        `num_workers` defaults to the worker count of the last pass (recorded by the workers).
+        """
+        if num_workers is None and int(self._shared[self._SEEN_WORKERS]) >= 0:
+            num_workers = int(self._shared[self._SEEN_WORKERS])
         state: dict[str, Any] = {"epoch": self.epoch, "position": position, "seed": self.seed,
                                  "batch_size": self.batch_size, "drop_last": self.drop_last,
                                  "rank": self.rank, "world_size": self.world_size}
@@ -126,8 +146,10 @@ class ShardDataset(IterableDataset):
             if name in state and state[name] != getattr(self, name):
                 raise ConfigError(None, name, f"state was saved with {name}={state[name]}, this dataset has "
                                   f"{getattr(self, name)}", "resume with the same layout")
-        self.epoch, self._start, self.seed = state["epoch"], state["position"], state.get("seed", self.seed)
-        self._num_workers = state.get("num_workers")
+        self._shared[self._EPOCH] = state["epoch"]
+        self._shared[self._START] = state["position"]
+        self._shared[self._SEED] = state.get("seed", self.seed)
+        self._shared[self._SAVED_WORKERS] = state.get("num_workers", -1)
 
     # -- order ------------------------------------------------------------------------------------
     def _rank_units(self) -> list[int]:
@@ -196,13 +218,16 @@ class ShardDataset(IterableDataset):
         if info is not None:
             set_threads(0)  # workers are the parallelism; keep OpenCV single-threaded inside them
             torch.set_num_threads(1)
-        if self._num_workers is not None and max(self._num_workers, 1) != nworkers:
-            raise ConfigError(None, "num_workers", f"state was saved with {self._num_workers} workers, "
+        start = int(self._shared[self._START])
+        saved = int(self._shared[self._SAVED_WORKERS])
+        if start and saved >= 0 and max(saved, 1) != nworkers:
+            raise ConfigError(None, "num_workers", f"state was saved with {saved} workers, "
                               f"this loader has {nworkers}", "resume with the same num_workers")
+        self._shared[self._SEEN_WORKERS] = info.num_workers if info else 0
         lengths = self._worker_lengths(nworkers)
         if self.drop_last:  # a worker's short last batch never reaches the loop
             lengths = [n - n % self.batch_size for n in lengths]
-        skips, first = self._replay(lengths, self._start, self.batch_size)
+        skips, first = self._replay(lengths, start, self.batch_size)
         # A fresh DataLoader asks worker 0 first; let worker 0 play the role whose turn was next.
         role = (wid + first) % nworkers
         skip = skips[role]
@@ -211,15 +236,15 @@ class ShardDataset(IterableDataset):
         if not self.batched:
             for cols, r in rows:
                 yield self._item(cols, r)
-            return
-        batch: list[tuple[dict[str, Any], int]] = []
-        for ref in rows:
-            batch.append(ref)
-            if len(batch) == self.batch_size:
+        else:
+            batch: list[tuple[dict[str, Any], int]] = []
+            for ref in rows:
+                batch.append(ref)
+                if len(batch) == self.batch_size:
+                    yield self._batch(batch)
+                    batch = []
+            if batch and not self.drop_last:
                 yield self._batch(batch)
-                batch = []
-        if batch and not self.drop_last:
-            yield self._batch(batch)
 
     def _rows(self, units: list[int], role: int, skip: int) -> Iterator[tuple[dict[str, Any], int]]:
         """(row-group columns, row) in this worker's order after `skip` rows; one row group read at a time."""
