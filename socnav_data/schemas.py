@@ -31,10 +31,17 @@ _ARROW_SCALARS = {
 
 
 def schemas_dir() -> Path:
-    """The folder holding the JSON Schemas (`SOCNAV_SCHEMAS_DIR` overrides the repository's)."""
+    """The folder holding the JSON Schemas: `SOCNAV_SCHEMAS_DIR`, else the repository's `schemas/`
+    (a checkout or editable install), else the copy a wheel ships as `socnav_data.schema_files`."""
     env = os.environ.get("SOCNAV_SCHEMAS_DIR")
-    path = Path(env) if env else Path(__file__).resolve().parent.parent / "schemas"
-    if not path.is_dir():
+    if env:
+        path = Path(env)
+    else:
+        here = Path(__file__).resolve().parent
+        path = here.parent / "schemas"
+        if not path.is_dir():
+            path = here / "schema_files"
+    if not (path / "sample.point_goal.v1.json").is_file():
         raise ConfigError(path, None, "schema folder not found", "set SOCNAV_SCHEMAS_DIR to the repo's schemas/")
     return path
 
