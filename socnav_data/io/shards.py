@@ -64,18 +64,35 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def write_table_atomic(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> int:
-    """Write `table` as Parquet at `path` via a temporary file, fsync, rename. Returns the size in bytes."""
-    tmp = path.with_name(f".{path.name}.tmp")
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp")
+
+
+def write_table_tmp(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> Path:
+    """Encode `table` as Parquet into the temporary name of `path` (see `commit_file`)."""
+    tmp = _tmp_name(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         pq.write_table(table, tmp, row_group_size=row_group_rows, **_write_options(schema_name))
-        _fsync(tmp)
-        os.replace(tmp, path)
     except (OSError, pa.ArrowException) as exc:
         tmp.unlink(missing_ok=True)
         raise ShardError(path, None, f"cannot write shard: {exc}") from exc
-    return path.stat().st_size
+    return tmp
+
+
+def commit_file(path: Path) -> tuple[str, int]:
+    """fsync the temporary file of `path`, rename it into place, hash it (from the page cache).
+
+    Returns (sha256, size in bytes). Until the rename, no file with the final name exists.
+    """
+    tmp = _tmp_name(path)
+    try:
+        _fsync(tmp)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ShardError(path, None, f"cannot write shard: {exc}") from exc
+    return sha256_file(path), path.stat().st_size
 
 
 def rows_to_table(rows: list[dict[str, Any]], schema_name: str) -> pa.Table:
@@ -108,9 +125,10 @@ class ShardWriter:
 
     Rows (dicts via `write`, or Arrow tables already checked via `write_table`) must arrive in their
     final order (sorted by key). Dict rows are converted and checked a file at a time (one vectorised
-    pass); a bad row raises `ShardError` naming its key and fields. Encoding, fsync and hashing of a
-    file run on a background thread (pyarrow and hashlib release the GIL) while the next file's rows
-    arrive; at most one file is in flight, so memory holds at most two files of rows.
+    pass); a bad row raises `ShardError` naming its key and fields. A file is encoded on one
+    background thread and fsynced, renamed into place and hashed on another (pyarrow, file I/O and
+    hashlib release the GIL) while the next file's rows arrive; at most one file is being encoded,
+    so memory holds at most two files of rows.
     Use as a context manager, or call `close()`, which returns every file written.
     """
 
@@ -134,9 +152,9 @@ class ShardWriter:
         self._tables: list[pa.Table] = []
         self._buffered = 0
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-writer")
-        self._hasher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-hash")
-        self._in_flight: Future[tuple[str, int, int, Future[str]]] | None = None
-        self._written: list[tuple[str, int, int, Future[str]]] = []
+        self._hasher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-commit")
+        self._in_flight: Future[tuple[str, int, Future[tuple[str, int]]]] | None = None
+        self._written: list[tuple[str, int, Future[tuple[str, int]]]] = []
         self.files: list[ShardFile] = []
 
     def __enter__(self) -> ShardWriter:
@@ -188,14 +206,14 @@ class ShardWriter:
         self._tables = [rest] if rest.num_rows else []
         self._buffered = rest.num_rows
 
-    def _write_file(self, table: pa.Table, rel: str) -> tuple[str, int, int, Future[str]]:
+    def _write_file(self, table: pa.Table, rel: str) -> tuple[str, int, Future[tuple[str, int]]]:
         path = self.folder / rel
-        size = write_table_atomic(table, path, self.schema_name, self.row_group_rows)
-        # Hash on a third thread (the file is still in the page cache) while the next file encodes.
-        return rel, table.num_rows, size, self._hasher.submit(sha256_file, path)
+        write_table_tmp(table, path, self.schema_name, self.row_group_rows)
+        # fsync, rename and hash on a third thread: the disk flush overlaps the next file's encoding.
+        return rel, table.num_rows, self._hasher.submit(commit_file, path)
 
     def _collect(self) -> None:
-        """Wait for the file in flight; re-raise its error here, in the caller's thread."""
+        """Wait for the file being encoded; re-raise its error here, in the caller's thread."""
         if self._in_flight is not None:
             fut, self._in_flight = self._in_flight, None
             self._written.append(fut.result())
@@ -206,8 +224,10 @@ class ShardWriter:
             self._rows_to_table()
             self._flush(self._buffered)
             self._collect()
-            self.files = [ShardFile(rel, self.family, self.split, n, sha.result(), size)
-                          for rel, n, size, sha in self._written]
+            self.files = []
+            for rel, n, done in self._written:
+                sha, size = done.result()
+                self.files.append(ShardFile(rel, self.family, self.split, n, sha, size))
         finally:
             self._pool.shutdown(wait=True)
             self._hasher.shutdown(wait=True)
