@@ -50,7 +50,7 @@ def walk(spec: WalkSpec, rng: np.random.Generator) -> PoseTrack:
     direction = rng.choice([-1.0, 1.0])
     in_turn = (t >= spec.turn_at_s) & (t < spec.turn_at_s + spec.turn_for_s)
     omega = np.where(in_turn, direction * spec.turn_rad / spec.turn_for_s, 0.0)
-    omega += 0.02 * np.sin(2 * np.pi * t / 9.0)  # gentle weave, as people walk
+    omega += 0.02 * np.sin(2 * np.pi * t / 9.0) * factor  # gentle weave while walking, none while stopped
     dt = 1.0 / spec.pose_rate_hz
     yaw = np.concatenate([[rng.uniform(-np.pi, np.pi)], np.cumsum(omega[:-1] * dt)])
     yaw[1:] += yaw[0]
