@@ -51,8 +51,8 @@ class Config:
             )
         if self.rows_per_file < 1 or not 1 <= self.row_group_rows <= self.rows_per_file:
             raise ConfigError(None, "rows_per_file/row_group_rows", "need 1 <= row_group_rows <= rows_per_file")
-        if self.samples.sample_rate_hz <= 0 or self.samples.step_s <= 0:
-            raise ConfigError(None, "samples.sample_rate_hz/step_s", "must be positive")
+        if not 0 < self.samples.sample_rate_hz <= 1000 or not 0.001 <= self.samples.step_s <= 3600:
+            raise ConfigError(None, "samples.sample_rate_hz/step_s", "need 0 < sample_rate_hz <= 1000 and 1 ms <= step_s <= 1 h")
         if not 0 <= self.samples.goal_min_m <= self.samples.goal_max_m:
             raise ConfigError(None, "samples.goal_min_m/goal_max_m", "need 0 <= goal_min_m <= goal_max_m")
         if not 0 <= self.samples.goal_min_s <= self.samples.goal_max_s:
@@ -137,9 +137,10 @@ def _scan(paths: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, str]]
             skipped.append({"item": str(d.name), "code": EpisodeError.code, "reason": f"episode.json unreadable: {exc}"})
             continue
         if ep_id in seen:
-            skipped.append({"item": str(d.name), "code": "duplicate_episode_id", "reason": f"id '{ep_id}' also at {seen[ep_id]}"})
+            skipped.append({"item": str(d.name), "code": "duplicate_episode_id",
+                            "reason": f"{d.parent.name}/{d.name}: id '{ep_id}' also in {seen[ep_id]}; ids must be unique"})
             continue
-        seen[ep_id] = d.name
+        seen[ep_id] = f"{d.parent.name}/{d.name}"
         entries.append({"dir": d, "id": ep_id, "recording_id": rec_id, "sha256": tree_digest(d)})
     entries.sort(key=lambda e: e["id"])
     return entries, skipped
@@ -180,10 +181,6 @@ def run(
                           "point build-samples at Episode folders (holding episode.json)")
 
     splits = assign_splits((e["recording_id"] for e in entries), cfg.splits)
-    empty = [name for name in SPLITS if getattr(cfg.splits, name) > 0 and name not in splits.values()]
-    if empty:
-        log.warning("no recording fell into split(s) %s (%d recordings); set splits.seed or the shares",
-                    ", ".join(empty), len(splits))
     staging = partial_dir(out_dir)
     units_dir = staging / "_units" / chash[:16]
     units_dir.mkdir(parents=True, exist_ok=True)
@@ -207,7 +204,11 @@ def run(
 
     files = _merge(cfg, entries, infos, units_dir, staging)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
+    # A split with a share but no samples: no recording hashed into it, or all of its episodes failed.
+    empty = [name for name in SPLITS if getattr(cfg.splits, name) > 0 and not manifest["counts"]["by_split"].get(name)]
     manifest["stats"]["empty_splits"] = empty
+    if empty:
+        log.warning("split(s) %s got no samples (%d recordings); set splits.seed or the shares", ", ".join(empty), len(splits))
     shutil.rmtree(staging / "_units")
     write_manifest(staging, manifest)
     commit_output(staging, out_dir)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import traceback
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -83,22 +83,39 @@ def _new_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
 
 
+def _transport_failure(item_id: str, exc: BaseException) -> ItemResult[Any]:
+    """A failure outside the item's own code: its worker died, or its argument or result could not
+    be sent between processes (pickling)."""
+    if isinstance(exc, BrokenProcessPool):
+        return ItemResult(item_id, False, code="worker_died",
+                          message=f"{item_id}: the worker process died (crash or out of memory): {exc}")
+    return ItemResult(item_id, False, code="transport_error",
+                      message=f"{item_id}: {type(exc).__name__} sending the item or its result between processes: {exc}")
+
+
 def _run_alone(fn: Callable[[T], R], item_id: str, item: T) -> ItemResult[R]:
     """Run one item in a pool of its own: the way to tell which item kills its worker process."""
     with _new_pool(1) as pool:
         try:
             return pool.submit(_call, fn, item_id, item).result()
-        except BrokenProcessPool as exc:
-            return ItemResult(item_id, False, code="worker_died",
-                              message=f"{item_id}: the worker process died (crash or out of memory): {exc}")
+        except Exception as exc:
+            return _transport_failure(item_id, exc)
+
+
+def _rerun_alone(fn: Callable[[T], R], items: list[tuple[int, tuple[str, T]]], workers: int) -> dict[int, ItemResult[R]]:
+    """Rerun items each in its own one-process pool, `workers` of them at a time."""
+    with ThreadPoolExecutor(max_workers=workers) as threads:
+        futures = {idx: threads.submit(_run_alone, fn, *item) for idx, item in items}
+        return {idx: fut.result() for idx, fut in futures.items()}
 
 
 def _run_pool(fn: Callable[[T], R], items: Sequence[tuple[str, T]], workers: int, bar: tqdm) -> Iterator[ItemResult[R]]:
     """The process-pool path of `run_items`, in input order, surviving worker crashes.
 
     A worker that dies (segfault in native code, OOM kill) breaks the whole pool and fails every item
-    in flight. Those items are then rerun one at a time in pools of their own, so only the item that
-    crashes again is recorded as `worker_died`; a fresh pool takes the rest.
+    in flight. Those items are then rerun each in a pool of its own (`workers` at a time), so only the
+    item that crashes again is recorded as `worker_died`; a fresh pool takes the rest. An item whose
+    argument or result cannot be pickled is recorded as `transport_error`.
     """
     done: dict[int, ItemResult[R]] = {}
     pending: dict[Future[Any], int] = {}
@@ -112,23 +129,27 @@ def _run_pool(fn: Callable[[T], R], items: Sequence[tuple[str, T]], workers: int
                 item_id, item = items[next_submit]
                 try:
                     pending[pool.submit(_call, fn, item_id, item)] = next_submit
-                    next_submit += 1
                 except BrokenProcessPool:
                     broken = True
+                    continue
+                next_submit += 1
             if pending and not broken:
                 finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
                 for fut in finished:
                     try:
                         done[pending[fut]] = fut.result()
-                        pending.pop(fut)
-                        bar.update(1)
                     except BrokenProcessPool:
                         broken = True
+                        continue
+                    except Exception as exc:  # e.g. an unpicklable result: this item only
+                        done[pending[fut]] = _transport_failure(items[pending[fut]][0], exc)
+                    pending.pop(fut)
+                    bar.update(1)
             if broken:
                 pool.shutdown(wait=True, cancel_futures=True)
-                for idx in sorted(pending.values()):
-                    done[idx] = _run_alone(fn, *items[idx])
-                    bar.update(1)
+                suspects = [(idx, items[idx]) for idx in sorted(pending.values())]
+                done.update(_rerun_alone(fn, suspects, workers))
+                bar.update(len(suspects))
                 pending.clear()
                 pool = _new_pool(workers)
             while next_yield in done:

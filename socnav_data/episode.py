@@ -325,13 +325,15 @@ def read_episode(root: Path) -> Episode:
 
 def find_episodes(paths: Iterable[Path]) -> list[Path]:
     """Episode folders under `paths` (each an Episode or a folder of them), sorted, deduplicated."""
-    found: set[Path] = set()
+    found: dict[Path, Path] = {}  # resolved -> as given (one folder named two ways counts once)
     for p in paths:
         p = Path(p)
         if (p / "episode.json").is_file():
-            found.add(p)
+            found.setdefault(p.resolve(), p)
         elif p.is_dir():
-            found.update(q.parent for q in p.rglob("episode.json") if not q.parent.name.startswith("."))
+            for q in p.rglob("episode.json"):
+                if not q.parent.name.startswith("."):
+                    found.setdefault(q.parent.resolve(), q.parent)
         else:
             raise EpisodeError(p, None, "not an Episode folder or a folder of them")
-    return sorted(found)
+    return sorted(found.values())

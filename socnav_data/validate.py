@@ -189,6 +189,38 @@ def _semantic_problems(table: pa.Table, keys: list) -> list[tuple[int, str, str]
     if {"goal_stamp_ns", "anchor_stamp_ns"} <= names:
         for row in np.flatnonzero(col("goal_stamp_ns") < col("anchor_stamp_ns")):
             out.append((int(row), "goal_stamp_ns", "goal lies before o_t"))
+    for prefix in ("history", "future"):  # present slots in time order (history: ending at o_t)
+        if {f"{prefix}_stamp_ns", f"{prefix}_mask"} <= names:
+            stamps, mask = col(f"{prefix}_stamp_ns"), col(f"{prefix}_mask").astype(bool)
+            present = np.where(mask, stamps, np.iinfo(np.int64).min)
+            later = np.maximum.accumulate(present, axis=1)[:, :-1]
+            bad = np.any(mask[:, 1:] & (stamps[:, 1:] <= later), axis=1)
+            for row in np.flatnonzero(bad):
+                out.append((int(row), f"{prefix}_stamp_ns", "present slots are not in increasing time order"))
+    if {"goal_arrived", "goal_stamp_ns", "future_stamp_ns", "future_mask"} <= names:
+        mask = col("future_mask").astype(bool)
+        last = np.where(mask, col("future_stamp_ns"), np.iinfo(np.int64).min).max(axis=1)
+        arrived = col("goal_stamp_ns") <= last
+        for row in np.flatnonzero(arrived != col("goal_arrived").astype(bool)):
+            out.append((int(row), "goal_arrived", "disagrees with the goal time and the last present waypoint"))
+    if {"goal_path_m", "goal_xy_m"} <= names:
+        straight = np.hypot(*col("goal_xy_m").T)
+        for row in np.flatnonzero(col("goal_path_m") < straight * (1 - 1e-6) - 1e-6):
+            out.append((int(row), "goal_path_m", "shorter than the straight line to the goal"))
+    if "tags" in names:
+        tags = table.column("tags").to_pylist()
+        derived = [("history_padded", "history_mask", False), ("future_padded", "future_mask", False),
+                   ("arrived", "goal_arrived", True)]
+        for tag, name, direct in derived:
+            if name not in names:
+                continue
+            flag = col(name).astype(bool) if direct else ~col(name).astype(bool).all(axis=1)
+            for row in np.flatnonzero(flag != np.array([tag in t for t in tags])):
+                out.append((int(row), "tags", f"'{tag}' tag disagrees with {name}"))
+    if {"key", "episode_id"} <= names:
+        for row, (key, ep) in enumerate(zip(keys, table.column("episode_id").to_pylist(), strict=True)):
+            if key is not None and not key.startswith(f"{ep}/"):
+                out.append((row, "key", f"does not start with its episode_id '{ep}/'"))
     return out
 
 
@@ -230,8 +262,6 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
     for k, col in (("by_family", "family"), ("by_dataset", "dataset"), ("by_split", "split"), ("by_tag", "tags")):
         if col in names:
             rep.counts[k].update(_count(table, col))
-    if task.images == "none":
-        return
     slots = [b for b in binary if b in names]
     mask = np.asarray(table.column("history_mask").to_pylist(), dtype=bool) if "history_mask" in names else None
     size = None
@@ -248,6 +278,8 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
                 continue
             if not data:
                 add(Problem(rel, keys[row], name, "image missing for an unmasked slot"))
+            elif task.images == "none":
+                continue
             elif task.images == "header" and not looks_like_jpeg(data):
                 add(Problem(rel, keys[row], name, "not a complete JPEG (markers missing)"))
             elif task.images == "decode":
@@ -302,6 +334,7 @@ def validate(
     expected: dict[str, dict[str, Any]] = {}
     if manifest is not None:
         expected = {f["path"]: f for f in manifest["files"]}
+        problems.extend(_file_entry_problems(manifest["files"]))
         kind = manifest.get("kind", schema_name)
         if kind not in ROW_SCHEMAS:
             problems.append(Problem(MANIFEST_NAME, None, "kind", f"'{kind}' is not a shard kind this validator knows "
@@ -326,6 +359,22 @@ def validate(
         problems.extend(rep.problems)
     problems.extend(_global_checks(reports, manifest))
     return Report(str(path), problems, len(rels), sum(r.rows for r in reports))
+
+
+def _file_entry_problems(files: list[dict[str, Any]]) -> list[Problem]:
+    """The manifest's file list: no path twice, and each entry's family/split as its path says
+    (the loader selects files by these entries)."""
+    out, seen = [], set()
+    for f in files:
+        rel = f["path"]
+        if rel in seen:
+            out.append(Problem(MANIFEST_NAME, None, "files", f"'{rel}' listed twice"))
+        seen.add(rel)
+        parts = Path(rel).parts
+        for key, value in (("family", parts[-2] if len(parts) >= 2 else None), ("split", Path(rel).name.split("-")[0])):
+            if key in f and value is not None and f[key] != value:
+                out.append(Problem(MANIFEST_NAME, None, f"files.{key}", f"'{rel}' listed as {key} '{f[key]}'"))
+    return out
 
 
 def _global_checks(reports: list[FileReport], manifest: dict[str, Any] | None) -> list[Problem]:

@@ -496,3 +496,55 @@ def test_persistent_workers_follow_set_epoch_and_resume(root):
     assert [k for _, keys in loader2 for k in keys] == expected[2][12:]
     ds2.set_epoch(0)
     assert [k for _, keys in loader2 for k in keys] == expected[0]
+
+
+# -- second review: one-shot resume, repeated interruptions, copies, batched len -----------------------
+
+
+@pytest.mark.parametrize("num_workers, persistent", [(0, False), (WORKERS, False), (WORKERS, True)])
+def test_a_resume_point_serves_one_pass(root, num_workers, persistent):
+    kw = dict(shuffle=True, seed=2, buffer_size=16, decode=False, batch_size=BATCH)
+    full = _flat(_loader_batches(ShardDataset(root, **kw), num_workers))
+    ds = ShardDataset(root, **kw)
+    ds.load_state_dict(ShardDataset(root, **kw).state_dict(12, num_workers=num_workers))
+    loader = DataLoader(ds, batch_size=BATCH, num_workers=num_workers, collate_fn=_collate_keys,
+                        persistent_workers=persistent)
+    assert [k for _, keys in loader for k in keys] == full[12:]
+    assert [k for _, keys in loader for k in keys] == full  # the same epoch again: whole
+
+
+def test_positions_add_up_over_repeated_interruptions(root):
+    kw = dict(shuffle=True, seed=3, buffer_size=16, decode=False, batch_size=BATCH)
+    full = _flat(_loader_batches(ShardDataset(root, **kw), WORKERS))
+    state = None
+    got: list[str] = []
+    while len(got) < len(full):
+        ds = ShardDataset(root, **kw)
+        if state:
+            ds.load_state_dict(state)
+        seen = 0
+        for _, keys in DataLoader(ds, batch_size=BATCH, num_workers=WORKERS, collate_fn=_collate_keys):
+            got.extend(keys)
+            seen += len(keys)
+            if seen >= 3 * BATCH:  # interrupted every three batches, counting from 0 each run
+                break
+        state = ds.state_dict(seen)
+        assert state["position"] == len(got)
+    assert got == full
+
+
+def test_deepcopy_keeps_state_shared_for_workers(root):
+    import copy
+
+    ds = ShardDataset(root, shuffle=True, seed=4, decode=False)
+    clone = copy.deepcopy(ds)
+    assert clone._shared.is_shared() and clone._shared.data_ptr() != ds._shared.data_ptr()
+    clone.set_epoch(5)
+    assert clone.epoch == 5 and ds.epoch == 0
+
+
+def test_len_counts_batches_in_batched_mode(root, stored):
+    ds = ShardDataset(root, decode=False, batched=True, batch_size=BATCH)
+    assert len(ds) == -(-len(stored.order) // BATCH)  # before any pass: ceil(samples / batch)
+    batches = list(DataLoader(ds, batch_size=None, num_workers=WORKERS))
+    assert len(ds) == len(batches)  # after a pass the worker layout is known: exact

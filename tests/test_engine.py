@@ -45,3 +45,20 @@ def test_a_crashing_worker_fails_only_its_own_item():
     assert [r.item_id for r in res if not r.ok] == ["i2"]
     assert res[2].code == "worker_died" and "died" in res[2].message
     assert [r.value for r in res if r.ok] == [100, 101, 103, 104, 105, 106]
+
+
+def _unpicklable_result(x: int):
+    return (lambda: x) if x == 1 else x
+
+
+def test_an_unpicklable_result_fails_only_its_item():
+    res = list(run_items(_unpicklable_result, [(f"i{x}", x) for x in range(4)], workers=2, progress=False))
+    assert [r.ok for r in res] == [True, False, True, True]
+    assert res[1].code == "transport_error"
+
+
+def test_several_crashes_and_all_crashing():
+    items = [(f"i{x}", x) for x in (2, 0, 2, 1, 2)]
+    res = list(run_items(_crash_on_2, items, workers=2, progress=False))
+    assert [r.ok for r in res] == [False, True, False, True, False]
+    assert all(r.code == "worker_died" for r in res if not r.ok)

@@ -132,3 +132,10 @@ def test_find_episodes(tmp_path, episodes_dir):
     assert find_episodes([tmp_path / "eps" / "walk_a1", tmp_path / "eps"]) == found
     with pytest.raises(EpisodeError, match="not an Episode folder"):
         find_episodes([tmp_path / "nothing"])
+
+
+def test_one_folder_named_two_ways_counts_once(tmp_path, episodes_dir, monkeypatch):
+    shutil.copytree(episodes_dir, tmp_path / "eps")
+    monkeypatch.chdir(tmp_path)
+    found = find_episodes([tmp_path / "eps" / "walk_a1", __import__("pathlib").Path("eps")])
+    assert sorted(p.name for p in found) == ["walk_a0", "walk_a1", "walk_b0"]

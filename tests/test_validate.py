@@ -388,8 +388,10 @@ def test_duplicate_keys_within_and_across_files(ds: Path, capsys) -> None:
     assert where(problems) == {(VAL, k_val, "key"), (TRAIN1, k_train, "key")}, "\n".join(map(str, problems))
     assert_found(problems, VAL, k_val, "key", f"also in {VAL}")
     assert_found(problems, TRAIN1, k_train, "key", f"also in {TRAIN0}")
+    # The borrowed key names another episode than its row's episode_id: that is reported too.
+    assert_found(problems, TRAIN1, k_train, "key", "does not start with its episode_id")
 
-    lines = assert_cli_fails(ds, capsys, 2)
+    lines = assert_cli_fails(ds, capsys, 3)
     assert_cli_line(lines, VAL, key=k_val, field="key", text="duplicate")
     assert_cli_line(lines, TRAIN1, key=k_train, field="key", text="duplicate")
 
@@ -604,6 +606,7 @@ def test_masks_and_the_origin_must_be_consistent(ds):
         (cell(t, "key", masked_row), "history_xy_m"),
         (cell(t, "key", masked_row + 1), "history_xy_m"),
         (cell(t, "key", masked_row + 2), "goal_stamp_ns"),
+        (cell(t, "key", masked_row + 2), "goal_arrived"),  # a goal before o_t cannot be "not arrived"
     }, "\n".join(map(str, problems))
 
 
@@ -616,3 +619,40 @@ def test_manifest_config_and_kind_are_checked(ds):
     assert_found(problems, MANIFEST_NAME, None, "config_hash", "does not match")
     assert_found(problems, MANIFEST_NAME, None, "kind", "sample.mystery.v9")
     assert len(problems) == 2
+
+
+def test_more_rules_schema_cannot_state(ds):
+    t = read_shard(ds, TRAIN0)
+    stamps = t.column("future_stamp_ns").to_pylist()
+    stamps[1][2], stamps[1][3] = stamps[1][3], stamps[1][2]  # waypoints out of time order
+    t = t.set_column(t.schema.get_field_index("future_stamp_ns"), SCHEMA.field("future_stamp_ns"),
+                     pa.array(stamps, type=SCHEMA.field("future_stamp_ns").type))
+    t = set_cell(t, "goal_arrived", 2, not cell(t, "goal_arrived", 2))
+    t = set_cell(t, "goal_path_m", 3, 0.0)
+    tags = cell(t, "tags", 4)
+    flipped = [x for x in tags if x != "history_padded"] if "history_padded" in tags else tags + ["history_padded"]
+    t = set_cell(t, "tags", 4, flipped)
+    write_shard(ds, TRAIN0, t)
+    reseal(ds, TRAIN0)
+    manifest = load_manifest(ds)
+    manifest["files"].append(dict(manifest["files"][0]))  # listed twice
+    manifest["files"][1]["split"] = "val"  # a train file listed as val: the loader would serve it as val
+    save_manifest(ds, manifest)
+    problems = check(ds, images="none")
+    got = {(p.shard, p.key, p.field) for p in problems}
+    key = lambda i: cell(t, "key", i)  # noqa: E731
+    assert (TRAIN0, key(1), "future_stamp_ns") in got
+    assert (TRAIN0, key(2), "goal_arrived") in got and (TRAIN0, key(2), "tags") in got  # arrived tag too
+    assert (TRAIN0, key(3), "goal_path_m") in got or cell(t, "goal_xy_m", 3) == [0.0, 0.0]
+    assert (TRAIN0, key(4), "tags") in got
+    assert (MANIFEST_NAME, None, "files") in got and (MANIFEST_NAME, None, "files.split") in got
+
+
+def test_masked_slot_bytes_are_checked_without_decoding(ds):
+    t = read_shard(ds, VAL)
+    row = next(i for i, m in enumerate(t.column("history_mask").to_pylist()) if not m[0])
+    t = set_cell(t, "obs_jpeg_0", row, cell(t, "obs_jpeg_5", row))
+    write_shard(ds, VAL, t)
+    reseal(ds, VAL)
+    problems = check(ds, images="none")
+    assert [(p.key, p.field) for p in problems] == [(cell(t, "key", row), "obs_jpeg_0")]

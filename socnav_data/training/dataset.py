@@ -12,6 +12,7 @@ the workers take the turns they had, so the rest of the epoch comes in the same 
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import json
 from collections.abc import Iterator
@@ -42,6 +43,9 @@ _ARRAYS = {
     "goal_arrived": torch.bool,
 }
 _IMAGES = [f"obs_jpeg_{k}" for k in range(6)]
+# Slots of the shared state tensor; then one slot per worker: the resume generation it last finished.
+_EPOCH, _START, _SEED, _SEEN_WORKERS, _SAVED_WORKERS, _GENERATION, _RESUMED_WORKERS, _LAST_START, _SLOTS = range(9)
+_MAX_WORKERS = 256
 
 
 class ShardDataset(IterableDataset):
@@ -98,42 +102,57 @@ class ShardDataset(IterableDataset):
         self.decode = decode
         self.rank, self.world_size = rank, world_size
         self.batch_size, self.drop_last, self.batched = batch_size, drop_last, batched
-        # Epoch, resume position, seed and worker count live in shared memory: DataLoader workers,
-        # persistent ones included, see set_epoch/load_state_dict made in the main process after
-        # they started, and the workers record how many of them there are for state_dict.
-        self._shared = torch.tensor([0, 0, seed, -1, -1], dtype=torch.int64).share_memory_()
+        # Epoch, seed, resume position and worker counts live in shared memory: DataLoader workers,
+        # persistent ones and spawned ones included, see set_epoch/load_state_dict made in the main
+        # process after they started, and record how many of them ran and which finished a pass.
+        self._shared = torch.zeros(_SLOTS + _MAX_WORKERS, dtype=torch.int64).share_memory_()
+        self._shared[_SEED] = seed
+        self._shared[_SEEN_WORKERS] = self._shared[_SAVED_WORKERS] = self._shared[_RESUMED_WORKERS] = -1
 
-    # Slots of self._shared:
-    _EPOCH, _START, _SEED, _SEEN_WORKERS, _SAVED_WORKERS = range(5)
+    def __deepcopy__(self, memo: dict) -> ShardDataset:
+        """A copy with its own shared state (a plain deep copy would leave it unshared)."""
+        new = copy.copy(self)
+        new._shared = self._shared.clone().share_memory_()
+        return new
 
     @property
     def epoch(self) -> int:
-        return int(self._shared[self._EPOCH])
+        return int(self._shared[_EPOCH])
 
     @property
     def seed(self) -> int:
-        return int(self._shared[self._SEED])
+        return int(self._shared[_SEED])
 
     def __len__(self) -> int:
-        """Samples this rank yields in one epoch (ranks may differ by up to a few row groups)."""
-        return sum(self.units[u][2] for u in self._rank_units())
+        """Samples this rank yields in one epoch (ranks may differ by a few row groups); batched: the
+        number of batches (exact once a pass has recorded the worker count, else ceil(samples/batch))."""
+        order = (self.epoch, self.seed)
+        if not self.batched:
+            return sum(self.units[u][2] for u in self._rank_units(order))
+        nworkers = max(int(self._shared[_SEEN_WORKERS]), 1)
+        lengths = self._worker_lengths(nworkers, order)
+        per = (n // self.batch_size if self.drop_last else -(-n // self.batch_size) for n in lengths)
+        return sum(per) if int(self._shared[_SEEN_WORKERS]) >= 0 else -(-sum(lengths) // self.batch_size)
 
     # -- resumable state -------------------------------------------------------------------------
     def set_epoch(self, epoch: int) -> None:
-        """Use epoch `epoch`'s order from the next pass on (call it before each epoch, as with
-        DistributedSampler). Another epoch starts from its beginning; the epoch of a loaded state
-        keeps its resume position, so `load_state_dict` then `set_epoch(state["epoch"])` resumes."""
+        """Use epoch `epoch`'s order from the next pass on (call it before each epoch, between passes,
+        as with DistributedSampler). Another epoch starts from its beginning; the epoch of a loaded
+        state keeps its resume point, so `load_state_dict` then `set_epoch(state["epoch"])` resumes."""
         if epoch != self.epoch:
-            self._shared[self._EPOCH], self._shared[self._START] = epoch, 0
+            self._shared[_EPOCH], self._shared[_START], self._shared[_LAST_START] = epoch, 0, 0
 
-    def state_dict(self, position: int, num_workers: int | None = None) -> dict[str, Any]:
-        """State to save: epoch, samples the DataLoader has yielded in it, and the layout it used.
+    def state_dict(self, seen: int, num_workers: int | None = None) -> dict[str, Any]:
+        """State to save: epoch, position in it, seed and layout.
 
-        `num_workers` defaults to the worker count of the last pass (recorded by the workers).
+        Args:
+            seen: samples the DataLoader has yielded in the current pass (count from 0 in a resumed
+                pass too: the resume point is added here).
+            num_workers: defaults to the worker count of the last pass (recorded by the workers).
         """
-        if num_workers is None and int(self._shared[self._SEEN_WORKERS]) >= 0:
-            num_workers = int(self._shared[self._SEEN_WORKERS])
-        state: dict[str, Any] = {"epoch": self.epoch, "position": position, "seed": self.seed,
+        if num_workers is None and int(self._shared[_SEEN_WORKERS]) >= 0:
+            num_workers = int(self._shared[_SEEN_WORKERS])
+        state: dict[str, Any] = {"epoch": self.epoch, "position": int(self._shared[_LAST_START]) + seen, "seed": self.seed,
                                  "batch_size": self.batch_size, "drop_last": self.drop_last,
                                  "rank": self.rank, "world_size": self.world_size}
         if num_workers is not None:
@@ -141,37 +160,50 @@ class ShardDataset(IterableDataset):
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Resume from `state_dict(...)`; the layout (batch size, ranks, workers) must be the same."""
+        """Resume from `state_dict(...)` in the next pass (only that one); the layout (batch size,
+        ranks, workers) must be the same."""
         for name in ("batch_size", "drop_last", "rank", "world_size"):
             if name in state and state[name] != getattr(self, name):
                 raise ConfigError(None, name, f"state was saved with {name}={state[name]}, this dataset has "
                                   f"{getattr(self, name)}", "resume with the same layout")
-        self._shared[self._EPOCH] = state["epoch"]
-        self._shared[self._START] = state["position"]
-        self._shared[self._SEED] = state.get("seed", self.seed)
-        self._shared[self._SAVED_WORKERS] = state.get("num_workers", -1)
+        sh = self._shared
+        sh[_EPOCH], sh[_START], sh[_SEED] = state["epoch"], state["position"], state.get("seed", self.seed)
+        sh[_LAST_START] = state["position"]
+        sh[_SAVED_WORKERS] = state.get("num_workers", -1)
+        sh[_GENERATION] += 1  # a new resume point: no worker has finished a pass from it yet
+        sh[_RESUMED_WORKERS] = -1
+
+    def _pass_start(self) -> int:
+        """Where the next (or current) pass starts: the resume point until a pass from it has ended."""
+        sh = self._shared
+        start, gen, nw = int(sh[_START]), int(sh[_GENERATION]), int(sh[_RESUMED_WORKERS])
+        if start and nw > 0 and all(int(v) == gen for v in sh[_SLOTS : _SLOTS + nw]):
+            return 0  # every worker of the resumed pass finished it: the resume point is spent
+        return start
 
     # -- order ------------------------------------------------------------------------------------
-    def _rank_units(self) -> list[int]:
+    def _rank_units(self, order: tuple[int, int] | None = None) -> list[int]:
         """This rank's units in epoch order: all units shuffled by (seed, epoch), dealt to ranks."""
-        order = np.arange(len(self.units))
+        epoch, seed = order if order is not None else (self.epoch, self.seed)
+        units = np.arange(len(self.units))
         if self.shuffle:
-            np.random.default_rng([self.seed, self.epoch]).shuffle(order)
-        return [int(u) for u in order[self.rank :: self.world_size]]
+            np.random.default_rng([seed, epoch]).shuffle(units)
+        return [int(u) for u in units[self.rank :: self.world_size]]
 
-    def _worker_units(self, role: int, nworkers: int) -> list[int]:
-        return self._rank_units()[role::nworkers]
+    def _worker_units(self, role: int, nworkers: int, order: tuple[int, int] | None = None) -> list[int]:
+        return self._rank_units(order)[role::nworkers]
 
-    def _worker_lengths(self, nworkers: int) -> list[int]:
-        return [sum(self.units[u][2] for u in self._worker_units(w, nworkers)) for w in range(nworkers)]
+    def _worker_lengths(self, nworkers: int, order: tuple[int, int] | None = None) -> list[int]:
+        return [sum(self.units[u][2] for u in self._worker_units(w, nworkers, order)) for w in range(nworkers)]
 
-    def _row_order(self, units: list[int], role: int) -> Iterator[tuple[int, int]]:
+    def _row_order(self, units: list[int], role: int, order: tuple[int, int]) -> Iterator[tuple[int, int]]:
         """(unit, row) references in a worker's order: its units in turn through a shuffle buffer."""
         refs = ((u, r) for u in units for r in range(self.units[u][2]))
         if not self.shuffle or self.buffer_size <= 1:
             yield from refs
             return
-        rng = np.random.default_rng([self.seed, self.epoch, self.rank, role, 1])
+        epoch, seed = order
+        rng = np.random.default_rng([seed, epoch, self.rank, role, 1])
         buf: list[tuple[int, int]] = []
         for ref in refs:
             if len(buf) < self.buffer_size:
@@ -215,24 +247,33 @@ class ShardDataset(IterableDataset):
     def __iter__(self) -> Iterator[dict[str, Any]]:
         info = get_worker_info()
         wid, nworkers = (info.id, info.num_workers) if info else (0, 1)
+        if nworkers > _MAX_WORKERS:
+            raise ConfigError(None, "num_workers", f"{nworkers} workers, at most {_MAX_WORKERS} supported")
         if info is not None:
             set_threads(0)  # workers are the parallelism; keep OpenCV single-threaded inside them
             torch.set_num_threads(1)
-        start = int(self._shared[self._START])
-        saved = int(self._shared[self._SAVED_WORKERS])
+        # One snapshot of the shared state for the whole pass (change it only between passes).
+        sh = self._shared
+        order, gen, start = (self.epoch, self.seed), int(sh[_GENERATION]), self._pass_start()
+        saved = int(sh[_SAVED_WORKERS])
         if start and saved >= 0 and max(saved, 1) != nworkers:
             raise ConfigError(None, "num_workers", f"state was saved with {saved} workers, "
                               f"this loader has {nworkers}", "resume with the same num_workers")
-        self._shared[self._SEEN_WORKERS] = info.num_workers if info else 0
-        lengths = self._worker_lengths(nworkers)
+        sh[_SEEN_WORKERS] = info.num_workers if info else 0
+        sh[_LAST_START] = start  # what state_dict adds to the samples seen in this pass
+        if start:
+            sh[_RESUMED_WORKERS] = nworkers
+        return self._pass(wid, nworkers, order, start, gen)
+
+    def _pass(self, wid: int, nworkers: int, order: tuple[int, int], start: int, gen: int) -> Iterator[dict[str, Any]]:
+        lengths = self._worker_lengths(nworkers, order)
         if self.drop_last:  # a worker's short last batch never reaches the loop
             lengths = [n - n % self.batch_size for n in lengths]
         skips, first = self._replay(lengths, start, self.batch_size)
         # A fresh DataLoader asks worker 0 first; let worker 0 play the role whose turn was next.
         role = (wid + first) % nworkers
-        skip = skips[role]
-        units = self._worker_units(role, nworkers)
-        rows = self._rows(units, role, skip)
+        units = self._worker_units(role, nworkers, order)
+        rows = self._rows(units, role, skips[role], order)
         if not self.batched:
             for cols, r in rows:
                 yield self._item(cols, r)
@@ -245,12 +286,13 @@ class ShardDataset(IterableDataset):
                     batch = []
             if batch and not self.drop_last:
                 yield self._batch(batch)
+        self._shared[_SLOTS + wid] = gen  # this worker finished a whole pass from this resume point
 
-    def _rows(self, units: list[int], role: int, skip: int) -> Iterator[tuple[dict[str, Any], int]]:
+    def _rows(self, units: list[int], role: int, skip: int, order: tuple[int, int]) -> Iterator[tuple[dict[str, Any], int]]:
         """(row-group columns, row) in this worker's order after `skip` rows; one row group read at a time."""
         cache: dict[int, tuple[dict[str, Any], int]] = {}  # unit -> (columns, rows still to yield)
         pending = {u: self.units[u][2] for u in units}
-        for n, (u, r) in enumerate(self._row_order(units, role)):
+        for n, (u, r) in enumerate(self._row_order(units, role, order)):
             if n < skip:
                 pending[u] -= 1
                 continue
