@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from socnav_data.episode import read_episode  # noqa: E402
 from socnav_data.io.jpeg import decode_rgb  # noqa: E402
 from socnav_data.io.shards import ShardWriter, iter_row_groups, table_columns  # noqa: E402
-from socnav_data.manifest import write_manifest  # noqa: E402
+from socnav_data.manifest import canonical_json, sha256_text, write_manifest  # noqa: E402
 from socnav_data.samples import SampleSpec, build_samples  # noqa: E402
 from socnav_data.schemas import arrow_schema, binary_fields  # noqa: E402
 from socnav_data.synthetic import WalkSpec, make_episode  # noqa: E402
@@ -46,10 +46,7 @@ def make_rows(n: int, tmp: Path) -> list[dict]:
         ep = read_episode(make_episode(tmp / "eps", f"bench_{i:03d}", seed=i, spec=WalkSpec(duration_s=60.0)))
         rows.extend(build_samples(ep, spec, "train"))
         i += 1
-    rows = rows[:n]
-    for k, r in enumerate(rows):  # unique keys across episodes, sorted order
-        r["key"] = f"bench/{k:08d}"
-    return rows
+    return rows[:n]  # keys {episode}/{anchor}: unique and sorted, episodes in id order
 
 
 def timed(fn) -> float:
@@ -66,7 +63,7 @@ def write_ours(rows, out: Path) -> None:
     files = [f.__dict__ for f in w.close()]
     total = sum(f["samples"] for f in files)
     write_manifest(out, {
-        "stage": "bench", "kind": SCHEMA, "config": {}, "config_hash": "0" * 64, "inputs": [],
+        "stage": "bench", "kind": SCHEMA, "config": {}, "config_hash": sha256_text(canonical_json({})), "inputs": [],
         "inputs_digest": "0" * 64, "files": files, "counts": {"total": total}, "skipped": [],
     })
 
