@@ -1,10 +1,13 @@
 """Validate a folder of shards against its manifest and the sample schema; report every problem.
 
 Per file (parallel over files): sha256 and size against the manifest, Parquet footer (a truncated file
-fails to open), Arrow columns (missing, extra, retyped), row counts, each row against the compiled
-schema validator, NaN/inf in every float column (vectorised), image columns (a present slot must hold
-a JPEG that decodes, a masked slot must be empty), and each row's family/split against its file.
-Across files: duplicate keys, recordings in two splits, and the manifest's counts.
+fails to open), page checksums (a changed byte is located to its column and row group), Arrow columns
+(missing, extra, retyped, nullable), row counts, every value against the JSON Schema compiled into
+vectorised Arrow checks (NaN/inf included), rules the schema cannot state (masked slots hold zeros,
+o_t present at the origin, times in order, arrived flag, tags and goal distance consistent, keys under
+their episode), image columns (a present slot holds a JPEG that decodes at the row's size, a masked
+slot is empty), and each row's family/split against its file. Across files: duplicate keys,
+recordings in two splits, the manifest's file entries, config hash, kind and counts.
 """
 
 from __future__ import annotations
