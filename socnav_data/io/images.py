@@ -26,7 +26,11 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
 
 
 def decode_jpeg(data: bytes, where: str | None = None) -> np.ndarray:
-    """JPEG bytes -> [H, W, 3] uint8 RGB; raises `ImageError` when the bytes do not decode."""
+    """Image bytes (JPEG, PNG, ... anything OpenCV reads) -> [H, W, 3] uint8 RGB; raises `ImageError`.
+
+    The shard hot path (loader, validator) decodes with `io.jpeg.decode_rgb`; this one also serves the
+    tests as an independent reference decoder.
+    """
     arr = np.frombuffer(data, dtype=np.uint8)
     img = cv2.imdecode(arr, cv2.IMREAD_COLOR) if arr.size else None
     if img is None:
