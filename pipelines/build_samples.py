@@ -113,15 +113,16 @@ def _build_unit(unit: _Unit) -> dict[str, Any]:
     return info
 
 
-def _unit_done(path: Path, stats_path: Path) -> bool:
-    """A unit an earlier run finished: its stats exist and its file opens with that many rows."""
+def _finished_unit(path: Path) -> dict[str, Any] | None:
+    """The stats of a unit an earlier run finished (its file opens with as many rows), else None."""
+    stats_path = path.with_suffix(".json")
     if not (stats_path.is_file() and path.is_file()):
-        return False
+        return None
     try:
-        expected = json.loads(stats_path.read_text())["samples"]
-        return sum(row_group_sizes(path)) == expected
+        info = json.loads(stats_path.read_text())
+        return info if sum(row_group_sizes(path)) == info["samples"] else None
     except (OSError, ValueError, KeyError, SocnavError):
-        return False  # a damaged unit is rebuilt
+        return None  # a damaged unit is rebuilt
 
 
 def _scan(paths: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, str]]]:
@@ -187,9 +188,9 @@ def run(
     todo, infos = [], {}
     for e in entries:
         path = units_dir / f"{e['id']}-{e['sha256'][:16]}.parquet"
-        stats_path = path.with_suffix(".json")
-        if _unit_done(path, stats_path):  # finished by an earlier, interrupted run
-            infos[e["id"]] = json.loads(stats_path.read_text())
+        finished = _finished_unit(path)
+        if finished is not None:  # finished by an earlier, interrupted run
+            infos[e["id"]] = finished
             continue
         unit = _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows)
         todo.append((e["id"], unit))
@@ -204,17 +205,15 @@ def run(
 
     files = _merge(cfg, entries, infos, units_dir, staging)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
-    # A split with a share but no samples: no recording hashed into it, or all of its episodes failed.
-    empty = [name for name in SPLITS if getattr(cfg.splits, name) > 0 and not manifest["counts"]["by_split"].get(name)]
-    manifest["stats"]["empty_splits"] = empty
-    if empty:
-        log.warning("split(s) %s got no samples (%d recordings); set splits.seed or the shares", ", ".join(empty), len(splits))
+    if manifest["stats"]["empty_splits"]:
+        log.warning("split(s) %s got no samples (%d recordings); set splits.seed or the shares",
+                    ", ".join(manifest["stats"]["empty_splits"]), len(splits))
     shutil.rmtree(staging / "_units")
     write_manifest(staging, manifest)
     commit_output(staging, out_dir)
-    resumed = len(entries) - len(todo)
-    log.info(_summary(manifest))
-    return StageResult(STAGE, out_dir, False, manifest["counts"], _summary(manifest), manifest, resumed)
+    summary = _summary(manifest)
+    log.info(summary)
+    return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, len(entries) - len(todo))
 
 
 def _relative(message: str, episode_dir: Path) -> str:
@@ -230,7 +229,7 @@ def _merge(cfg: Config, entries, infos, units_dir: Path, staging: Path) -> list[
     for stale in staging.iterdir():  # shards an interrupted earlier run left: rewritten from scratch
         if stale.name != "_units":
             shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
-    groups: dict[tuple[str, str], list[str]] = {}
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for e in entries:
         info = infos.get(e["id"])
         if info and info["samples"] > 0:
@@ -277,6 +276,8 @@ def _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped) ->
             "anchors": anchors,
             "dropped": dict(sorted(dropped.items())),
             "samples_per_episode": {k: infos[k]["samples"] for k in sorted(infos)},
+            # A split with a share but no samples: no recording hashed into it, or its episodes failed.
+            "empty_splits": [n for n in SPLITS if getattr(cfg.splits, n) > 0 and not counts["by_split"].get(n)],
         },
     }
 

@@ -101,8 +101,7 @@ def pick_rows(folder: Path, n: int, seed: int = 0, split: str | None = None) -> 
             chosen.append(tagged[len(tagged) // 2])
     rest = [i for i in np.random.default_rng(seed).permutation(len(index)) if i not in chosen]
     chosen.extend(int(i) for i in rest[: max(0, n - len(chosen))])
-    out = []
+    by_file: dict[int, list[int]] = {}
     for i in sorted(chosen):
-        fi, r, _ = index[i]
-        out.append(read_rows(files[fi], [r])[0])
-    return out
+        by_file.setdefault(index[i][0], []).append(index[i][1])
+    return [row for fi, rows in sorted(by_file.items()) for row in read_rows(files[fi], rows)]  # one read per file

@@ -242,7 +242,7 @@ def write_rows_streaming(
     Written to a temporary name and renamed. Returns the number of rows written.
     """
     schema = arrow_schema(schema_name)
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = _tmp_name(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n = 0
     try:
@@ -258,11 +258,10 @@ def write_rows_streaming(
                 n += len(batch)
         _fsync(tmp)
         os.replace(tmp, path)
-    except (OSError, pa.ArrowException) as exc:
+    except BaseException as exc:  # also a kill (KeyboardInterrupt): no half-written temporary stays
         tmp.unlink(missing_ok=True)
-        raise ShardError(path, None, f"cannot write: {exc}") from exc
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError | pa.ArrowException):
+            raise ShardError(path, None, f"cannot write: {exc}") from exc
         raise
     return n
 
