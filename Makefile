@@ -23,6 +23,7 @@ PLAN_OUT ?= data/sim
 VIDEOS ?= videos
 FRAMES ?= data/frames
 VIDEO_EPISODES ?= data/video_episodes
+VIDEO_ARGS ?=
 
 .PHONY: help setup demo test test-slow logs sim video samples validate bench lint clean
 
@@ -62,10 +63,10 @@ sim: setup  ## stage plan_trajectories: MAP (+ NETWORK; NETWORK= extracts one) -
 	$(BIN)/socnav plan $(MAP) $(if $(NETWORK),--road-network $(NETWORK)) --out $(PLAN_OUT)
 	$(BIN)/socnav validate $(PLAN_OUT)
 
-video: setup  ## stages extract_frames + reconstruct_sfm: VIDEOS (files or folder) -> FRAMES -> VIDEO_EPISODES
-	@test -e $(VIDEOS) || { echo "no $(VIDEOS): pass VIDEOS=path/to/videos"; exit 1; }
+video: setup  ## stages extract_frames + reconstruct_sfm: VIDEOS (files or folder) -> FRAMES -> VIDEO_EPISODES (VIDEO_ARGS: e.g. --intrinsics, --depth)
+	@test -e $(VIDEOS) || { echo "no $(VIDEOS): pass VIDEOS=path/to/videos (or run 'make demo': data/demo/video/street.mp4)"; exit 1; }
 	$(BIN)/socnav extract-frames $(VIDEOS) --out $(FRAMES) --workers $(WORKERS)
-	$(BIN)/socnav reconstruct $(FRAMES) --out $(VIDEO_EPISODES)
+	$(BIN)/socnav reconstruct $(FRAMES) --out $(VIDEO_EPISODES) --workers $(WORKERS) $(VIDEO_ARGS)
 
 samples: setup  ## stage build_samples: EPISODES -> SAMPLES shards
 	$(BIN)/socnav build-samples $(EPISODES) --out $(SAMPLES) --workers $(WORKERS)

@@ -175,8 +175,10 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if args.show_config:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
+    if args.scale_from:
+        cfg = dataclasses.replace(cfg, primary=args.scale_from)
     res = reconstruct_sfm.run(cfg, [Path(p) for p in args.frames], Path(args.out), overwrite=args.overwrite,
-                              workers=args.workers, progress=not args.quiet)
+                              depth_dir=Path(args.depth) if args.depth else None, workers=args.workers, progress=not args.quiet)
     _report_skips(res)
     print(res.summary)
     return 0
@@ -235,8 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Synthetic Episodes (OpenCV frames, a walk with a stop and a turn) -> "
                        "build_samples -> validate. A rerun with the same config is skipped.")
     p.add_argument("--out", default="data/demo", help="output folder (default data/demo)")
-    p.add_argument("--preset", default="default", help="demo preset: default, tiny, video (adds a synthetic street video "
-                   "through extract-frames and reconstruct)")
+    p.add_argument("--preset", default="default", help="demo preset: default (with a synthetic street video through "
+                   "extract-frames and reconstruct), no_video, tiny (no video)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
     p.add_argument("--overwrite", action="store_true", help="rebuild even if an output exists")
     _common(p)
@@ -288,15 +290,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reconstruct", help="extract-frames output -> pycolmap SfM -> metric Episodes",
                        description="Per chunk: SIFT, sequential matching, incremental mapping (every sub-model kept); "
-                       "gravity and metric scale from local ground planes and the camera-height prior, checked by the "
-                       "height spread and a plausible walking speed; accepted models become Episodes (family video).")
+                       "gravity and metric scale from local ground planes and the camera-height prior (per model and in "
+                       "~5 s windows), cross-checked by metric depth maps (--depth) and a plausible walking speed; quality "
+                       "checks (height spread, speed outliers, collapsed positions, windowed-scale spread) with retries "
+                       "(another seed, the other mapper); overlapping chunks joined on their shared frames; each accepted "
+                       "segment becomes an Episode (family video). Rejections are counted by reason in the manifest.")
     p.add_argument("frames", nargs="+", help="folders written by socnav extract-frames")
     p.add_argument("--out", required=True, help="folder to write")
     p.add_argument("--camera-height-m", type=float, help="camera height above the ground (default 1.5)")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the extracted frames (default: estimated by COLMAP)")
-    p.add_argument("--preset", default="default", help="default")
+    p.add_argument("--depth", metavar="DIR", help="metric depth maps for some frames: DIR[/<video id or file stem>]/"
+                   "<frame stem>.npy|.npz, metres along the optical axis, any resolution")
+    p.add_argument("--scale-from", choices=["camera_height", "metric_depth"],
+                   help="primary scale method (default camera_height); the others cross-check it")
+    p.add_argument("--preset", default="default", help="default, fast (no retries), global (GLOMAP mapper)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a field, e.g. sfm.max_num_features=3000, scale.max_height_spread=0.06")
+                   help="override a field, e.g. sfm.max_num_features=3000, quality.max_height_spread=0.06")
     p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
     _common(p)

@@ -36,6 +36,9 @@ from ._stage import StageResult
 STAGE = "demo"
 
 
+DEMO_STREET = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at_s=10.0)
+
+
 @dataclass(frozen=True)
 class Config:
     """Size of the demo dataset."""
@@ -51,25 +54,22 @@ class Config:
     logs_preset: str = "scand_spot"
     city: CitySpec = field(default_factory=CitySpec)  # D_sim: a synthetic city planned with plan_trajectories
     plan: plan_trajectories.Config = field(default_factory=lambda: plan_trajectories.PRESETS["small"])
-    # D_video: a synthetic street video through extract_frames and reconstruct_sfm (preset `video`). Off by
-    # default: pycolmap's reconstructions still differ by ~1e-3 between runs, so the shards would not be
-    # byte-identical run to run (issue 5, open).
-    street: StreetSpec | None = None
+    # D_video: a synthetic street video through extract_frames and reconstruct_sfm (None: left out).
+    street: StreetSpec | None = field(default_factory=lambda: DEMO_STREET)
     # Small files so that even the demo has several shards and row groups; even splits of recordings.
     samples: build_samples.Config = field(
         default_factory=lambda: replace(build_samples.PRESETS["small"], splits=SplitSpec(0.5, 0.25, 0.25, seed=1))
     )
 
 
-DEMO_STREET = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at_s=10.0)
-
 PRESETS = {
     "default": Config(),
-    "video": Config(street=DEMO_STREET),
+    "no_video": Config(street=None),
     "tiny": Config(
         recordings=2, episodes_per_recording=1, bags=1,
         walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0),
         samples=replace(build_samples.PRESETS["small"], splits=SplitSpec(0.5, 0.5, 0.0, seed=2)),  # one train, one val
+        street=None,
     ),
 }
 
@@ -116,7 +116,7 @@ def _bags(cfg: Config, folder: Path) -> list[Path]:
 
 def _video(street: StreetSpec, folder: Path, overwrite: bool, workers: int, progress: bool) -> StageResult:
     """The synthetic street video (rewritten when its spec changed), its frames and its metric Episodes."""
-    spec_rec = asdict(street)
+    spec_rec = json.loads(json.dumps(asdict(street)))  # as it reads back (tuples become lists)
     stamp = folder / "_demo.json"
     if folder.exists() and (not stamp.is_file() or json.loads(stamp.read_text()) != spec_rec):
         shutil.rmtree(folder)

@@ -3,8 +3,9 @@
     run(cfg, [video or folder, ...], out_dir) -> StageResult
 
 Per video (one unit of work): decode (at most `max_width` wide), sample at `fps` by presentation time,
-drop blurred and near-duplicate frames, split at scene cuts, and cut each segment into overlapping
-chunks. Writes `out/<video_id>/frames/{k:06d}.jpg` and `out/<video_id>/video.json` (schema
+drop textureless, blurred and near-duplicate frames, split at scene cuts, and cut each segment into
+overlapping chunks whose overlaps fall on straight stretches. Writes `out/<video_id>/frames/{k:06d}.jpg`
+and `out/<video_id>/video.json` (schema
 `video_frames.v1`: sha256, duration, fps, resolution, codec, every kept and dropped frame, chunks), each
 video folder renamed into place when done, the manifest last. An unreadable video is a skip with its
 reason; the others go on.
@@ -106,7 +107,7 @@ def extract_one(path: Path, sha256: str, spec: FrameSpec, out_dir: Path) -> dict
             name = f"frames/{len(kept):06d}.jpg"
             (tmp / name).write_bytes(encode_jpeg(d.rgb, spec.jpeg_quality))
             kept.append({"file": name, "index": d.index, "pts_ns": d.pts_ns, "segment": d.segment,
-                         "sharpness": round(d.sharpness, 3)})
+                         "sharpness": round(d.sharpness, 3), "shift_px": round(d.shift_px, 2)})
         if decoded["n"] == 0:
             raise VideoError(path, None, "no frame decodes", "the file is damaged or not a video")
         if not kept:
@@ -115,6 +116,7 @@ def extract_one(path: Path, sha256: str, spec: FrameSpec, out_dir: Path) -> dict
         truncated = info.declared_frames > 0 and decoded["n"] < 0.98 * info.declared_frames - 2
         pts = np.array([k["pts_ns"] for k in kept], dtype=np.int64)
         segs = np.array([k["segment"] for k in kept], dtype=np.int64)
+        shifts = np.array([k["shift_px"] for k in kept])
         counts["kept"] = len(kept)
         counts["decoded"] = decoded["n"]
         rec = {
@@ -124,7 +126,7 @@ def extract_one(path: Path, sha256: str, spec: FrameSpec, out_dir: Path) -> dict
                       "declared_frames": info.declared_frames, "decoded_frames": decoded["n"],
                       "duration_s": round((decoded["last"] - decoded["first"]) / 1e9 + period, 6), "truncated": bool(truncated),
                       "frame_width": int(decoded["size"][1]), "frame_height": int(decoded["size"][0])},
-            "spec": asdict(spec), "kept": kept, "dropped": dropped, "chunks": chunks(pts, segs, spec),
+            "spec": asdict(spec), "kept": kept, "dropped": dropped, "chunks": chunks(pts, segs, spec, shifts),
             "counts": dict(sorted(counts.items())),
         }
         check_record(SCHEMA, rec, out_dir / "video.json")

@@ -63,6 +63,8 @@ class ScaleRecord:
     metres_per_unit: float = 1.0
     confidence: float = 1.0
     checks: tuple[ScaleCheck, ...] = ()
+    uncertainty_rel: float | None = None  # relative 1-sigma of metres_per_unit, where estimated
+    details: dict[str, Any] | None = None  # how it was estimated (windows, intrinsics, per-piece figures)
 
 
 @dataclass(frozen=True)
@@ -94,7 +96,7 @@ class EpisodeMeta:
         """The episode.json record."""
         cam = {k: v for k, v in asdict(self.camera).items() if v is not None}
         cam["distortion"] = list(self.camera.distortion)
-        scale = asdict(self.scale)
+        scale = {k: v for k, v in asdict(self.scale).items() if v is not None}
         scale["checks"] = [asdict(c) for c in self.scale.checks]
         rec: dict[str, Any] = {
             "schema": EPISODE_SCHEMA,
@@ -125,6 +127,8 @@ class EpisodeMeta:
             metres_per_unit=float(sc["metres_per_unit"]),
             confidence=float(sc["confidence"]),
             checks=tuple(ScaleCheck(**c) for c in sc.get("checks", [])),
+            uncertainty_rel=sc.get("uncertainty_rel"),
+            details=sc.get("details"),
         )
         # to_json always writes `files`; drop it again when empty so that meta round-trips exactly.
         source = {k: v for k, v in rec["source"].items() if not (k == "files" and not v)}

@@ -145,3 +145,15 @@ class VideoError(SocnavError):
     """A video cannot be opened or decoded (missing, not a video, truncated, no frames)."""
 
     code = "bad_video"
+
+
+class ScaleDisagreementError(SocnavError):
+    """The metric-scale estimates of a video (ground plane, metric depth, walking speed) disagree."""
+
+    code = "scale_disagreement"
+
+
+class QualityCheckError(SocnavError):
+    """Every SfM model of a video failed the geometric quality checks, retries included."""
+
+    code = "failed_quality_checks"

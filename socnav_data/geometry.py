@@ -147,3 +147,17 @@ def stationary_spans(
             spans.append((start, end))
         i = j + 1
     return spans
+
+
+def align_2d(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Least-squares (Umeyama) map of 2-D points `src` [N, 2] onto `dst` [N, 2]: (R [2, 2], t [2], scale,
+    RMSE in dst units). Rigid (scale 1) unless `with_scale`; the RMSE is of the map returned."""
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    u, sv, vt = np.linalg.svd(b.T @ a / len(src))
+    d = np.diag([1.0, np.sign(np.linalg.det(u @ vt))])
+    R = u @ d @ vt
+    scale = float(np.trace(np.diag(sv) @ d) / max((a**2).sum() / len(src), 1e-18)) if with_scale else 1.0
+    t = mu_d - scale * (R @ mu_s)
+    rmse = float(np.sqrt((((scale * (R @ src.T)).T + t - dst) ** 2).sum(1).mean()))
+    return R, t, scale, rmse

@@ -67,8 +67,9 @@ def test_plan_benchmark_runs():
 
 @pytest.mark.slow
 def test_video_benchmark_runs():
-    res = subprocess.run([sys.executable, "bench/video.py", "--seconds", "20", "--fps", "3"],
+    res = subprocess.run([sys.executable, "bench/video.py", "--seconds", "20", "--fps", "3", "--clips", "street,whip"],
                          capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert res.returncode in (0, 1), res.stderr[-2000:]
-    for line in ("3 fps:", "ATE rigid, m (3 fps)", "CPU s per minute of video (3 fps)"):
-        assert line in res.stdout
+    for line in ("3 fps:", "ATE rigid, m (street 3 fps)", "CPU s per minute of video (street 3 fps)", "metric depth",
+                 "share of frames in accepted segments (whip, windowed)", "worst ATE of an accepted segment, m (whip, windowed)"):
+        assert line in res.stdout, res.stdout

@@ -82,6 +82,10 @@ def test_video_to_metric_episode_to_shards(tmp_path, capsys):
                  "--camera-height-m", "1.5", "-q"]) == 0
     (ep,) = [read_episode(p) for p in find_episodes([tmp_path / "eps"])]
     assert ep.meta.family == "video" and ep.meta.scale.method == "camera_height" and ep.meta.source["time_source"] == "pts"
+    sc = ep.meta.scale
+    assert sc.details["intrinsics"]["source"] == "given" and sc.details["windowed"] is True
+    assert 0.09 < sc.uncertainty_rel < 0.12  # the height prior's 10 %, the fit's share, no focal share (given)
+    assert [c.method for c in sc.checks] == ["walking_speed"] and sc.checks[0].agrees
     t = ep.frame_stamp_ns / 1e9
     x, y, yaw, ok = ep.poses.interpolate(ep.frame_stamp_ns, 1.5)
     idx = np.round(t * spec.fps).astype(int)
@@ -94,3 +98,160 @@ def test_video_to_metric_episode_to_shards(tmp_path, capsys):
     assert 7.0 < stop.start_ns / 1e9 < 9.0 and 10.0 < stop.end_ns / 1e9 < 12.0
     assert main(["build-samples", str(tmp_path / "eps"), "--out", str(tmp_path / "samples"), "-q"]) == 0
     assert main(["validate", str(tmp_path / "samples"), "-q"]) == 0
+
+
+# ---- the audited pipeline: determinism, metric depth, gaps, chunk joins, typed failures ----------------
+
+SHORT = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at_s=10.0)
+K_SHORT = (SHORT.focal_px, SHORT.focal_px, SHORT.width / 2, SHORT.height / 2)
+
+
+def _cfg(**kw):
+    from dataclasses import replace
+
+    from pipelines import reconstruct_sfm as rs
+
+    cfg = rs.PRESETS["default"]
+    return replace(cfg, sfm=replace(cfg.sfm, camera=K_SHORT), **kw)
+
+
+@pytest.fixture(scope="module")
+def short_frames(tmp_path_factory):
+    root = tmp_path_factory.mktemp("short")
+    gt = write_street_video(root / "street.mp4", SHORT)
+    ef.run(ef.PRESETS["default"], [root / "street.mp4"], root / "frames", progress=False)
+    return root, gt
+
+
+def _episodes(out):
+    from socnav_data.episode import find_episodes, read_episode
+
+    return [read_episode(p) for p in find_episodes([out])]
+
+
+def _rigid_ate(ep, gt, fps):
+    from socnav_data.geometry import align_2d
+
+    x, y, _, ok = ep.poses.interpolate(ep.frame_stamp_ns, 2.0)
+    idx = np.round(ep.frame_stamp_ns / 1e9 * fps).astype(int)
+    return align_2d(np.stack([x, y], 1), gt[idx, 1:3])[3]
+
+
+@pytest.mark.slow
+def test_reconstruct_twice_gives_identical_bytes(short_frames, tmp_path):
+    from pipelines import reconstruct_sfm as rs
+    from socnav_data.manifest import tree_digest
+
+    root, _ = short_frames
+    a = rs.run(_cfg(), [root / "frames"], tmp_path / "a", progress=False)
+    rs.run(_cfg(), [root / "frames"], tmp_path / "b", progress=False)
+    assert a.counts["total"] == 1
+    assert tree_digest(tmp_path / "a") == tree_digest(tmp_path / "b")
+
+
+@pytest.mark.slow
+def test_metric_depth_sets_the_scale_and_a_wrong_depth_is_rejected(short_frames, tmp_path):
+    from pipelines import reconstruct_sfm as rs
+    from socnav_data.errors import ScaleDisagreementError
+    from socnav_data.video.synthetic import write_depth_for_frames
+
+    root, gt = short_frames
+    vjson = next((root / "frames").glob("*/video.json"))
+    assert write_depth_for_frames(SHORT, vjson, tmp_path / "depth" / vjson.parent.name, every=4) >= 8
+    rs.run(_cfg(primary="metric_depth"), [root / "frames"], tmp_path / "eps", depth_dir=tmp_path / "depth", progress=False)
+    (ep,) = _episodes(tmp_path / "eps")
+    sc = ep.meta.scale
+    assert sc.method == "metric_depth"
+    height = [c for c in sc.checks if c.method == "camera_height"][0]
+    assert height.agrees and abs(height.metres_per_unit / sc.metres_per_unit - 1) < 0.03
+    assert _rigid_ate(ep, gt, SHORT.fps) < 0.10
+    manifest = json.loads((tmp_path / "eps" / "_manifest.json").read_text())
+    assert manifest["inputs"][0]["depth_maps"] >= 8  # the depth maps are inputs: changing one reruns the stage
+
+    # Depth maps 30 % too deep: the two estimates disagree beyond the 10 % tolerance and the video is refused.
+    write_depth_for_frames(SHORT, vjson, tmp_path / "bad" / vjson.parent.name, every=4, scale=1.3)
+    with pytest.raises(ScaleDisagreementError, match="scale estimates disagree"):
+        rs.run(_cfg(), [root / "frames"], tmp_path / "eps_bad", depth_dir=tmp_path / "bad", progress=False)
+    assert not (tmp_path / "eps_bad").exists()
+
+
+@pytest.mark.slow
+def test_models_failing_the_checks_are_retried_then_refused(short_frames, tmp_path):
+    from dataclasses import replace
+
+    from pipelines import reconstruct_sfm as rs
+    from socnav_data.errors import QualityCheckError
+
+    root, _ = short_frames
+    strict = _cfg()
+    strict = replace(strict, quality=replace(strict.quality, max_height_spread=0.001))  # no real model is this flat
+    tried = r"after 3 attempts \(incremental/seed0, incremental/seed1, global/seed0\)"
+    with pytest.raises(QualityCheckError, match=tried + r".*height_spread=1"):
+        rs.run(strict, [root / "frames"], tmp_path / "eps", progress=False)
+    assert not (tmp_path / "eps").exists()
+    # A model that passes is not retried.
+    info = rs.reconstruct_video(next((root / "frames").glob("*/video.json")).parent, _cfg(), tmp_path / "unit")
+    assert [a["attempt"] for a in info["chunks"][0]["attempts"]] == ["incremental/seed0"]
+
+
+@pytest.mark.slow
+def test_whip_pan_and_textureless_stretch_split_the_walk(tmp_path):
+    from pipelines import reconstruct_sfm as rs
+
+    spec = StreetSpec(duration_s=30.0, pans=((12.0, 1.0, 1.6),), blank=((20.0, 3.0),))
+    gt = write_street_video(tmp_path / "whip.mp4", spec)
+    ef.run(ef.PRESETS["default"], [tmp_path / "whip.mp4"], tmp_path / "frames", progress=False)
+    rec = json.loads(next((tmp_path / "frames").glob("*/video.json")).read_text())
+    assert rec["counts"]["textureless"] >= 8  # the covered lens: 3 s at 3 fps
+    res = rs.run(_cfg(), [tmp_path / "frames"], tmp_path / "eps", progress=False)
+    eps = _episodes(tmp_path / "eps")
+    assert len(eps) >= 2
+    for ep in eps:  # no Episode bridges the blank stretch, and what was accepted is accurate
+        t = ep.frame_stamp_ns / 1e9
+        assert not (t[0] < 20.0 and t[-1] > 23.0)
+        assert _rigid_ate(ep, gt, spec.fps) < 0.3
+    assert res.manifest["stats"]["accepted_share"] > 0.8
+
+
+@pytest.mark.slow
+def test_overlapping_chunks_are_joined_on_their_shared_frames(tmp_path):
+    from dataclasses import replace
+
+    from pipelines import reconstruct_sfm as rs
+
+    spec = StreetSpec(duration_s=40.0, turn_at_s=24.0)
+    gt = write_street_video(tmp_path / "walk.mp4", spec)
+    chunked = replace(ef.PRESETS["default"], chunk_s=20.0, overlap_s=8.0)
+    ef.run(chunked, [tmp_path / "walk.mp4"], tmp_path / "frames", progress=False)
+    rec = json.loads(next((tmp_path / "frames").glob("*/video.json")).read_text())
+    assert len(rec["chunks"]) >= 2
+    rs.run(_cfg(), [tmp_path / "frames"], tmp_path / "eps", progress=False)
+    (ep,) = _episodes(tmp_path / "eps")
+    joins = ep.meta.extra["joins"]
+    # Every chunk joined (a chunk may also hold two sub-models sharing frames, joined the same way).
+    assert len(joins) >= len(rec["chunks"]) - 1 and all(j["rmse_m"] < 0.1 and j["shared"] >= 6 for j in joins)
+    assert len(ep.meta.extra["pieces"]) == len(joins) + 1
+    assert {p["label"][:3] for p in ep.meta.extra["pieces"]} == {f"c{c['chunk']:02d}" for c in rec["chunks"]}
+    assert _rigid_ate(ep, gt, spec.fps) < 0.10
+    x, y, _, _ = ep.poses.interpolate(ep.frame_stamp_ns, 2.0)
+    idx = np.round(ep.frame_stamp_ns / 1e9 * spec.fps).astype(int)
+    ratio = np.hypot(np.diff(x), np.diff(y)).sum() / np.hypot(*np.diff(gt[idx, 1:3], axis=0).T).sum()
+    assert abs(ratio - 1) < 0.03
+
+
+@pytest.mark.slow
+def test_a_video_without_texture_fails_with_sfm_failed(tmp_path):
+    from pipelines import reconstruct_sfm as rs
+    from socnav_data.io.video import write_video
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 255, (360, 640, 3)).astype(np.uint8)
+    import cv2
+
+    # Smooth shading (sharp enough for extract_frames, ~10 SIFT blobs a frame): nothing SfM can hold on to.
+    smooth = cv2.normalize(cv2.GaussianBlur(base, (0, 0), 24), None, 0, 255, cv2.NORM_MINMAX)
+    frames = (np.roll(smooth, 3 * i, axis=1) for i in range(120))
+    write_video(tmp_path / "fog.mp4", frames, 10.0, "mp4v")
+    ef.run(ef.PRESETS["default"], [tmp_path / "fog.mp4"], tmp_path / "frames", progress=False)
+    with pytest.raises(SfmError, match="too few frames registered"):
+        rs.run(_cfg(), [tmp_path / "frames"], tmp_path / "eps", progress=False)

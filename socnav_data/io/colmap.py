@@ -3,8 +3,9 @@
     models = reconstruct(image_dir, names, work_dir, SfmOptions(...))
 
 Every registered sub-model comes back (never only model 0), each with its cameras' poses, intrinsics,
-sparse points and quality figures. Seeds are set (`seed`) and mapping runs on one thread, yet two runs
-still differ by ~1e-3 model units (not byte-identical; to be tracked down).
+sparse points and quality figures. Same frames and seed give the same model, bit for bit: images enter
+the database in time order before extraction, RANSAC and the mapper are seeded, and matching and
+mapping run on one thread (feature extraction, per image, may use several).
 
 Defaults follow what was measured on 640x360 walking frames (see
 issue 5): SIFT at first octave 0, at most 640 px and ~2,000 features; sequential matching with overlap
@@ -15,13 +16,17 @@ often find no starting pair.
 
 from __future__ import annotations
 
+import json
+import logging
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import SocnavError
+from ..errors import ConfigError, SocnavError
+
+log = logging.getLogger(__name__)
 
 
 class SfmError(SocnavError):
@@ -40,15 +45,23 @@ class SfmOptions:
     init_max_forward_motion: float = 1.0
     init_min_tri_angle_deg: float = 4.0
     min_model_size: int = 10  # sub-models with fewer registered frames are not returned
-    num_threads: int = 2  # feature extraction and matching (per image: the same result for any count)
+    num_threads: int = 2  # feature extraction (per image: the same result for any count)
     mapper_threads: int = 1  # incremental mapping: 1 keeps bundle adjustment's sums in one order (same bytes)
     seed: int = 0
+    mapper: str = "incremental"  # or "global" (GLOMAP): slower and less reliable here, kept as a retry
     camera: tuple[float, float, float, float] | None = None  # fx, fy, cx, cy when known; else estimated
+
+    def __post_init__(self) -> None:
+        if self.mapper not in ("incremental", "global"):
+            raise ConfigError(None, "sfm.mapper", f"{self.mapper!r}: use incremental or global")
+        if self.camera is not None and (len(self.camera) != 4 or min(self.camera[:2]) <= 0):
+            raise ConfigError(None, "sfm.camera", f"{self.camera}: need fx,fy,cx,cy with fx, fy > 0")
 
 
 @dataclass(frozen=True)
 class Model:
-    """One registered sub-model: per frame name its world->camera rotation and camera centre (model units)."""
+    """One registered sub-model: per frame name (sorted, i.e. in time order) its world->camera rotation and
+    camera centre (model units), the sparse points with the frames that see them, and the camera."""
 
     names: list[str]
     rotations: np.ndarray  # [N, 3, 3] world -> camera
@@ -60,30 +73,74 @@ class Model:
     reprojection_error_px: float = 0.0
 
 
-def reconstruct(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOptions = SfmOptions()) -> list[Model]:
+def reconstruct(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOptions = SfmOptions(), *,
+                map_seed: int | None = None) -> list[Model]:
     """Run SfM on `names` (files in `image_dir`, in time order); the registered sub-models, largest first.
 
-    Raises `SfmError` when no model reaches `min_model_size` frames.
+    `opts.seed` seeds feature matching's RANSAC and, unless `map_seed` is given, the mapper.
+
+    Features and matches are kept in `work_dir/database.db` and reused when the same frames are mapped
+    again (a retry with another seed or mapper costs the mapping only). Raises `SfmError` when no model
+    reaches `min_model_size` frames.
     """
     import pycolmap
 
-    pycolmap.set_random_seed(opts.seed)  # RANSAC and the mapper draw from COLMAP's generator
+    # COLMAP logs every image and bundle adjustment at INFO: shown only when this module's logger is at DEBUG (-v).
+    pycolmap.logging.minloglevel = 0 if log.isEnabledFor(logging.DEBUG) else 1
     work_dir = Path(work_dir)
-    if work_dir.exists():
-        shutil.rmtree(work_dir)
-    (work_dir / "sparse").mkdir(parents=True)
-    db = work_dir / "database.db"
+    db = _database(image_dir, names, work_dir, opts)
+    seed = opts.seed if map_seed is None else map_seed
+    sparse = work_dir / f"sparse_{opts.mapper}_{seed}"
+    if sparse.exists():
+        shutil.rmtree(sparse)
+    sparse.mkdir(parents=True)
+    pycolmap.set_random_seed(seed)  # RANSAC and the mapper draw from COLMAP's generator
+    mapper = _incremental if opts.mapper == "incremental" else _global
+    recs = mapper(db, image_dir, sparse, opts, seed)
+    models = [_model(r) for r in recs.values()]
+    models = sorted((m for m in models if len(m.names) >= opts.min_model_size), key=lambda m: (-len(m.names), m.names[0]))
+    if not models:
+        sizes = sorted((r.num_reg_images() for r in recs.values()), reverse=True)
+        raise SfmError(image_dir, None, f"no model with >= {opts.min_model_size} of {len(names)} frames registered "
+                       f"(sub-models: {sizes or 'none'}, {opts.mapper} mapper)", "too little texture or too fast motion for SfM")
+    return models
+
+
+def _reader(opts: SfmOptions):
+    import pycolmap
+
     reader = pycolmap.ImageReaderOptions()
     if opts.camera is not None:
         reader.camera_model = "PINHOLE"
         reader.camera_params = ",".join(f"{v:.6f}" for v in opts.camera)
     else:
         reader.camera_model = "SIMPLE_RADIAL"
+    return reader
+
+
+def _database(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOptions) -> Path:
+    """Features and verified matches of `names` in `work_dir/database.db` (built unless it holds exactly these)."""
+    import pycolmap
+
+    db = work_dir / "database.db"
+    key = json.dumps({"names": list(names), "dir": str(image_dir), "features": [opts.max_image_size, opts.max_num_features,
+                      opts.first_octave, opts.sequential_overlap, opts.quadratic_overlap, opts.camera, opts.seed]})
+    if db.is_file() and (work_dir / "database.key").is_file() and (work_dir / "database.key").read_text() == key:
+        return db
+    if work_dir.exists():
+        shutil.rmtree(work_dir)
+    work_dir.mkdir(parents=True)
+    pycolmap.set_random_seed(opts.seed)
+    reader = _reader(opts)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = opts.max_image_size
     extraction.num_threads = opts.num_threads
     extraction.sift.max_num_features = opts.max_num_features
     extraction.sift.first_octave = opts.first_octave
+    # Images enter the database in time order first: left to the extractor's threads, their ids (and so
+    # the mapper's choices) would follow which thread finished first.
+    pycolmap.Database.open(db).close()
+    pycolmap.import_images(db, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=list(names), options=reader)
     pycolmap.extract_features(db, image_dir, image_names=list(names), camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
     pairing = pycolmap.SequentialPairingOptions()
@@ -92,29 +149,47 @@ def reconstruct(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOpti
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = opts.seed  # otherwise two-view RANSAC seeds itself from the clock
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = opts.num_threads
+    # One matching thread: with two, the matches of some pairs came out differently from run to run
+    # (measured: 2,378 against 2,375 points); the cost was 0.2 s of 5 s on 32 frames.
+    matching.num_threads = 1
     pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing, verification_options=verification,
                               device=pycolmap.Device.cpu)
+    (work_dir / "database.key").write_text(key)
+    return db
+
+
+def _incremental(db: Path, image_dir: Path, sparse: Path, opts: SfmOptions, seed: int):
+    import pycolmap
+
     pipeline = pycolmap.IncrementalPipelineOptions()
     pipeline.num_threads = opts.mapper_threads
-    pipeline.random_seed = opts.seed
-    pipeline.mapper.random_seed = opts.seed
+    pipeline.random_seed = seed
+    pipeline.mapper.random_seed = seed
     pipeline.mapper.init_max_forward_motion = opts.init_max_forward_motion
     pipeline.mapper.init_min_tri_angle = opts.init_min_tri_angle_deg
     if opts.camera is not None:
-        # Given intrinsics stay fixed: the metric scale follows the focal length almost one for one, so a
-        # bundle adjustment drifting it would bias the scale.
-        pipeline.ba_refine_focal_length = False
-        pipeline.ba_refine_principal_point = False
-        pipeline.ba_refine_extra_params = False
-    recs = pycolmap.incremental_mapping(db, image_dir, work_dir / "sparse", options=pipeline)
-    models = [_model(r) for r in recs.values()]
-    models = sorted((m for m in models if len(m.names) >= opts.min_model_size), key=lambda m: -len(m.names))
-    if not models:
-        sizes = sorted((r.num_reg_images() for r in recs.values()), reverse=True)
-        raise SfmError(image_dir, None, f"no model with >= {opts.min_model_size} of {len(names)} frames registered "
-                       f"(sub-models: {sizes or 'none'})", "too little texture or too fast motion for SfM")
-    return models
+        _hold_intrinsics(pipeline, "ba_")
+    return pycolmap.incremental_mapping(db, image_dir, sparse, options=pipeline)
+
+
+def _hold_intrinsics(options, prefix: str = "") -> None:
+    """Given intrinsics stay fixed: the metric scale follows the focal length almost one for one, so a
+    bundle adjustment drifting it would bias the scale."""
+    for name in ("refine_focal_length", "refine_principal_point", "refine_extra_params"):
+        setattr(options, prefix + name, False)
+
+
+def _global(db: Path, image_dir: Path, sparse: Path, opts: SfmOptions, seed: int):
+    import pycolmap
+
+    pipeline = pycolmap.GlobalPipelineOptions()
+    pipeline.num_threads = opts.mapper_threads
+    pipeline.random_seed = seed
+    pipeline.mapper.random_seed = seed
+    pipeline.mapper.num_threads = opts.mapper_threads
+    if opts.camera is not None:
+        _hold_intrinsics(pipeline.mapper.bundle_adjustment)
+    return pycolmap.global_mapping(db, image_dir, sparse, options=pipeline)
 
 
 def _model(rec) -> Model:

@@ -102,6 +102,12 @@ def write_video(path: Path, frames_rgb: Iterator[np.ndarray], fps: float, fourcc
     return path
 
 
+def colour_thumbnail(rgb: np.ndarray, width: int) -> np.ndarray:
+    """A small colour copy `width` pixels wide (uint8)."""
+    h = max(1, round(rgb.shape[0] * width / rgb.shape[1]))
+    return cv2.resize(rgb, (width, h), interpolation=cv2.INTER_AREA)
+
+
 def gray_thumbnail(rgb: np.ndarray, width: int) -> np.ndarray:
     """A small grey copy for cheap frame comparisons (float32)."""
     h = max(1, round(rgb.shape[0] * width / rgb.shape[1]))
@@ -111,6 +117,29 @@ def gray_thumbnail(rgb: np.ndarray, width: int) -> np.ndarray:
 def sharpness(gray: np.ndarray) -> float:
     """Variance of the Laplacian: low for blurred frames."""
     return float(cv2.Laplacian(gray, cv2.CV_32F).var())
+
+
+def _phase_shift(prev: np.ndarray, cur: np.ndarray) -> tuple[float, float]:
+    window = cv2.createHanningWindow(prev.shape[::-1], cv2.CV_32F)
+    (dx, dy), _response = cv2.phaseCorrelate(prev, cur, window)
+    return float(dx), float(dy)
+
+
+def image_shift_px(prev: np.ndarray, cur: np.ndarray) -> float:
+    """Horizontal image shift from `prev` to `cur` (grey float32, same size) by phase correlation, in their
+    pixels: about focal x yaw change while the camera turns, near 0 while it walks straight ahead."""
+    return _phase_shift(prev, cur)[0]
+
+
+def aligned_difference(prev: np.ndarray, cur: np.ndarray) -> float:
+    """Mean absolute grey difference of `cur` shifted onto `prev` (phase correlation), over their overlap:
+    small for a pan or a turn of the same scene, large for another scene."""
+    dx, dy = _phase_shift(prev, cur)
+    moved = cv2.warpAffine(cur, np.float32([[1, 0, -dx], [0, 1, -dy]]), prev.shape[::-1])
+    x0, y0 = int(abs(dx)) + 1, int(abs(dy)) + 1
+    if 2 * x0 >= prev.shape[1] or 2 * y0 >= prev.shape[0]:
+        return float(np.abs(prev - cur).mean())
+    return float(np.abs(prev[y0:-y0, x0:-x0] - moved[y0:-y0, x0:-x0]).mean())
 
 
 def colour_histogram(rgb: np.ndarray) -> np.ndarray:

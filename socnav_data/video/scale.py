@@ -5,7 +5,10 @@ video) near each camera are fitted with RANSAC planes, one per frame over the po
 (local planes follow a street that bends or slopes). Each plane gives the up direction and the camera's
 height above the ground in model units; metres per unit = `camera_height_m` / median height. The
 spread of the per-frame heights (std / median) is the quality flag: about 0.04 or less is a sound model.
-Walking speed (cross-check): the median speed while moving, in metres, must be plausible.
+Windowed: the same heights in sliding windows of `window_s` (about 5 s) give a scale per frame, which
+follows SfM's scale drift along a long model; positions are integrated step by step with it.
+Metric depth (where depth maps are supplied): the median ratio of metric to model depth at the sparse
+points. Walking speed (cross-check): the median speed while moving, in metres, must be plausible.
 """
 
 from __future__ import annotations
@@ -27,7 +30,11 @@ class ScaleSpec:
     ransac_threshold: float = 0.03  # of the local camera height
     min_frames_with_plane: int = 10
     walking_speed_mps: tuple[float, float] = (0.5, 2.5)
-    max_height_spread: float = 0.09  # std/median of per-frame heights above which the model is rejected
+    window_s: float = 5.0  # windowed scale: heights of the frames within +- window_s / 2
+    min_window_frames: int = 5
+    windowed: bool = True  # integrate positions with the windowed scale where it drifts (else one scale per model)
+    drift_min_range: float = 0.04  # ... i.e. where it varies by more than this (max / min - 1; below: local bias)
+    min_depth_points: int = 30
     seed: int = 0
 
 
@@ -61,19 +68,24 @@ def _plane_ransac(p: np.ndarray, thr: float, rng: np.random.Generator, iters: in
         return None
     q = p[best]
     centre = q.mean(0)
-    n = np.linalg.svd(q - centre)[2][-1]
+    n = np.linalg.svd(q - centre, full_matrices=False)[2][-1]
     return n, -float(n @ centre)
+
+
+def seen_by(m: Model) -> list[list[int]]:
+    """Per frame of `m`, the ids of the sparse points it sees."""
+    seen: list[list[int]] = [[] for _ in range(len(m.names))]
+    for pid, imgs in enumerate(m.point_images):
+        for k in imgs:
+            seen[k].append(pid)
+    return seen
 
 
 def fit_ground(m: Model, K: np.ndarray, image_height: int, spec: ScaleSpec) -> GroundFit | None:
     """Per-frame local ground planes -> up, heights, metres per unit; None when too few frames have one."""
     rng = np.random.default_rng(spec.seed)
     n = len(m.names)
-    # Which points each frame sees, and whether low in that image (the ground).
-    seen: list[list[int]] = [[] for _ in range(n)]
-    for pid, imgs in enumerate(m.point_images):
-        for k in imgs:
-            seen[k].append(pid)
+    seen = seen_by(m)
     down_guess = np.mean([R.T @ np.array([0.0, 1.0, 0.0]) for R in m.rotations], axis=0)
     down_guess /= np.linalg.norm(down_guess)
     heights = np.full(n, np.nan)
@@ -107,18 +119,99 @@ def fit_ground(m: Model, K: np.ndarray, image_height: int, spec: ScaleSpec) -> G
     return GroundFit(up, heights, spec.camera_height_m / med, float(np.std(heights[ok]) / med))
 
 
-def to_ground_plane(m: Model, fit: GroundFit, metres_per_unit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def windowed_scale(fit: GroundFit, t_s: np.ndarray, spec: ScaleSpec) -> tuple[np.ndarray, float]:
+    """(metres per unit at each frame from the heights within +- window_s / 2, the spread std / median
+    of those window estimates).
+
+    A window's departure from the model's scale is kept only beyond twice its own noise (the scatter of
+    the heights inside the window, 1.4826 x MAD / median, over sqrt(frames in it)): drift is followed,
+    noise is not integrated into the path. (The model-wide spread would include the drift itself.)
+    Frames whose window holds fewer than `min_window_frames` heights take the nearest window's scale (the
+    model's when none has enough)."""
+    t_s = np.asarray(t_s, dtype=float)
+    ok = np.isfinite(fit.heights)
+    raw = np.full(len(t_s), np.nan)
+    noise = np.zeros(len(t_s))
+    for k in range(len(t_s)):
+        sel = ok & (np.abs(t_s - t_s[k]) <= spec.window_s / 2)
+        if sel.sum() >= spec.min_window_frames:
+            h = fit.heights[sel]
+            med = float(np.median(h))
+            raw[k] = spec.camera_height_m / med
+            noise[k] = 2.0 * 1.4826 * float(np.median(np.abs(h - med))) / med / np.sqrt(sel.sum())
+    have = np.isfinite(raw)
+    if not have.any():
+        return np.full(len(t_s), fit.metres_per_unit), 0.0
+    spread = float(np.std(raw[have]) / np.median(raw[have]))
+    dev = raw[have] / fit.metres_per_unit - 1.0
+    kept = np.sign(dev) * np.maximum(np.abs(dev) - noise[have], 0.0)
+    out = np.empty(len(t_s))
+    out[have] = fit.metres_per_unit * (1.0 + kept)
+    out[~have] = np.interp(t_s[~have], t_s[have], out[have])
+    return out, spread
+
+
+def metric_centres(m: Model, scale: float | np.ndarray) -> np.ndarray:
+    """Camera centres relative to the first, in metres: each step scaled by the mean scale of its ends."""
+    scale = np.broadcast_to(np.asarray(scale, dtype=float), (len(m.names),))
+    steps = np.diff(m.centres, axis=0) * (0.5 * (scale[1:] + scale[:-1]))[:, None]
+    return np.vstack([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+
+
+def to_ground_plane(m: Model, fit: GroundFit, metres_per_unit: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x_m, y_m, yaw_rad) of the cameras on the ground plane: origin at the first camera, x along its
-    forward direction, y left, yaw counter-clockwise (from the camera's forward axis)."""
+    forward direction, y left, yaw counter-clockwise (from the camera's forward axis). `metres_per_unit`
+    is one scale or one per frame (the windowed scale)."""
     up = fit.up
     fwd = np.array([R.T @ np.array([0.0, 0.0, 1.0]) for R in m.rotations])
     f0 = fwd[0] - (fwd[0] @ up) * up
     ex = f0 / np.linalg.norm(f0)
     ey = np.cross(up, ex)
-    rel = (m.centres - m.centres[0]) * metres_per_unit
+    rel = metric_centres(m, metres_per_unit)
     x, y = rel @ ex, rel @ ey
     yaw = np.arctan2(fwd @ ey, fwd @ ex)
     return x, y, yaw
+
+
+@dataclass(frozen=True)
+class DepthScale:
+    metres_per_unit: float  # median of metric / model depth over every sparse point seen with a depth
+    frames: int
+    points: int
+    spread: float  # median absolute deviation of the per-frame ratios / the estimate
+
+
+def depth_scale(m: Model, K: np.ndarray, image_size: tuple[int, int], depth: dict[str, np.ndarray],
+                spec: ScaleSpec) -> DepthScale | None:
+    """Metres per unit from metric z-depth maps (by frame name, metres along the optical axis, any
+    resolution: sampled at the point's pixel scaled to the map). None when fewer than `min_depth_points`
+    points fall on valid depth (> 0, finite)."""
+    w, h = image_size
+    seen = seen_by(m)
+    ratios, per_frame = [], []
+    for k, name in enumerate(m.names):
+        d = depth.get(name)
+        if d is None or not seen[k]:
+            continue
+        xyz = m.points_xyz[seen[k]]
+        cam = (xyz - m.centres[k]) @ m.rotations[k].T
+        uvw = cam @ K.T
+        z = cam[:, 2]
+        front = z > 1e-9
+        u = uvw[front, 0] / z[front] * d.shape[1] / w
+        v = uvw[front, 1] / z[front] * d.shape[0] / h
+        inside = (u >= 0) & (u < d.shape[1]) & (v >= 0) & (v < d.shape[0])
+        metric = d[v[inside].astype(int), u[inside].astype(int)].astype(float)
+        good = np.isfinite(metric) & (metric > 0)
+        r = metric[good] / z[front][inside][good]
+        if r.size:
+            ratios.append(r)
+            per_frame.append(float(np.median(r)))
+    if not ratios or sum(len(r) for r in ratios) < spec.min_depth_points:
+        return None
+    allr = np.concatenate(ratios)
+    est = float(np.median(allr))
+    return DepthScale(est, len(per_frame), int(allr.size), float(np.median(np.abs(np.array(per_frame) - est)) / est))
 
 
 def walking_speed_mps(x: np.ndarray, y: np.ndarray, t_s: np.ndarray, moving_min_mps: float = 0.3) -> float:

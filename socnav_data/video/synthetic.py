@@ -1,7 +1,11 @@
 """Synthetic walking videos with ground truth, for SfM tests and benchmarks.
 
 A pinhole camera `camera_height_m` above a textured ground plane walks down a street between two
-textured facades, with a turn and a stop. Frames are rendered exactly by plane homographies (each
+textured facades, with a turn and a stop; optionally U-turns (the long clip), whip pans of the head
+(motion-blurred) and textureless stretches (the lens covered), for the checks that must split or reject
+what SfM gets wrong. `depth_maps` renders the true z-depth of chosen frames.
+
+Frames are rendered exactly by plane homographies (each
 plane's texture warped into the image, clipped at the camera's near plane), so the true camera pose of
 every frame is known. Textures are procedural (multi-scale noise and blobs) and tiled every `tile_m`
 metres so that detail stays at about a centimetre per texture pixel.
@@ -11,6 +15,7 @@ World frame: x forward at the start, y left, z up (metres); yaw counter-clockwis
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +35,11 @@ class StreetSpec:
     stop_for_s: float = 3.0
     turn_at_s: float = 14.0  # a gentle S-bend of the walk
     turn_rad: float = 0.35
+    u_turns: tuple[float, ...] = ()  # start times of left U-turns (pi rad in `u_turn_s`), the long clip's
+    u_turn_s: float = 5.0
+    pans: tuple[tuple[float, float, float], ...] = ()  # whip pans (start_s, duration_s, peak_rad): out and back
+    blank: tuple[tuple[float, float], ...] = ()  # textureless stretches (start_s, duration_s)
+    start_y_m: float = 0.0
     camera_height_m: float = 1.5
     street_half_width_m: float = 5.0
     facade_height_m: float = 8.0
@@ -69,18 +79,34 @@ def walk_poses(spec: StreetSpec) -> np.ndarray:
     v = spec.speed_mps * np.where(t < b, 0.5 * (1 + np.cos(np.pi * down)), 0.5 * (1 - np.cos(np.pi * up)))
     omega = np.where((t >= spec.turn_at_s) & (t < spec.turn_at_s + 4.0),
                      spec.turn_rad * math.pi / 4.0 * np.sin(math.pi * (t - spec.turn_at_s) / 2.0) / 2.0, 0.0)
+    for t0 in spec.u_turns:  # sine-shaped yaw rate integrating to pi
+        inside = (t >= t0) & (t < t0 + spec.u_turn_s)
+        omega = omega + np.where(inside, math.pi / spec.u_turn_s * (1 - np.cos(2 * math.pi * (t - t0) / spec.u_turn_s)), 0.0)
     yaw = np.concatenate([[0.0], np.cumsum(omega[:-1] / spec.fps)])
     x = np.concatenate([[0.0], np.cumsum(v[:-1] * np.cos(yaw[:-1]) / spec.fps)])
-    y = np.concatenate([[0.0], np.cumsum(v[:-1] * np.sin(yaw[:-1]) / spec.fps)])
+    y = spec.start_y_m + np.concatenate([[0.0], np.cumsum(v[:-1] * np.sin(yaw[:-1]) / spec.fps)])
     return np.stack([t, x, y, yaw], axis=1)
 
 
-def _planes(spec: StreetSpec, length_m: float, rng: np.random.Generator):
+def pan_offset(spec: StreetSpec, t: np.ndarray) -> np.ndarray:
+    """Head yaw relative to the walking direction (rad): each whip pan swings out to its peak and back."""
+    out = np.zeros_like(np.asarray(t, dtype=float))
+    for t0, dur, peak in spec.pans:
+        inside = (t >= t0) & (t < t0 + dur)
+        out = out + np.where(inside, peak * np.sin(math.pi * (t - t0) / dur), 0.0)
+    return out
+
+
+def is_blank(spec: StreetSpec, t: float) -> bool:
+    return any(t0 <= t < t0 + dur for t0, dur in spec.blank)
+
+
+def _planes(spec: StreetSpec, x_min: float, x_max: float, rng: np.random.Generator):
     """(origin, u edge, v edge, texture) of every tile: ground, left and right facades."""
     tiles = []
     w, hgt, tile = spec.street_half_width_m, spec.facade_height_m, spec.tile_m
-    x0 = -10.0
-    for k in range(int(math.ceil((length_m + 20.0) / tile))):
+    x0 = x_min - 10.0
+    for k in range(int(math.ceil((x_max - x_min + 20.0) / tile))):
         x = x0 + k * tile
         for j in range(int(math.ceil(2 * w / tile))):
             y = -w + j * tile
@@ -133,10 +159,74 @@ def render_frame(spec: StreetSpec, tiles, x: float, y: float, yaw: float) -> np.
     return img
 
 
+def _motion_blur(img: np.ndarray, length_px: float) -> np.ndarray:
+    """Horizontal box blur of `length_px` (a camera panning during the exposure)."""
+    n = int(round(length_px))
+    if n < 2:
+        return img
+    return cv2.blur(img, (n, 1))
+
+
+def _frames(spec: StreetSpec, gt: np.ndarray, tiles):
+    pans = pan_offset(spec, gt[:, 0])
+    rate = np.gradient(pans, 1.0 / spec.fps) if len(gt) > 1 else np.zeros(len(gt))
+    for (t, x, y, yaw), pan, w in zip(gt, pans, rate, strict=True):
+        if is_blank(spec, t):
+            yield np.full((spec.height, spec.width, 3), 128, np.uint8)
+            continue
+        img = render_frame(spec, tiles, x, y, yaw + pan)
+        # Half the frame period as exposure: the blur a panning camera smears across the image.
+        yield _motion_blur(img, abs(w) * spec.focal_px * 0.5 / spec.fps)
+
+
 def write_street_video(path: Path, spec: StreetSpec = StreetSpec(), fourcc: str = "mp4v") -> np.ndarray:
-    """Render and encode the walk; returns its ground truth [N, 4] (t_s, x_m, y_m, yaw_rad)."""
+    """Render and encode the walk; returns its ground truth [N, 4] (t_s, x_m, y_m, yaw_rad of the walk;
+    the head's pan offset is `pan_offset`)."""
     rng = np.random.default_rng(spec.seed)
     gt = walk_poses(spec)
-    tiles = _planes(spec, float(gt[:, 1].max()), rng)
-    write_video(Path(path), (render_frame(spec, tiles, x, y, yaw) for _, x, y, yaw in gt), spec.fps, fourcc)
+    tiles = _planes(spec, float(gt[:, 1].min()), float(gt[:, 1].max()), rng)
+    write_video(Path(path), _frames(spec, gt, tiles), spec.fps, fourcc)
     return gt
+
+
+def depth_maps(spec: StreetSpec, times_s: list[float], scale: float = 1.0) -> list[np.ndarray]:
+    """True z-depth (metres along the optical axis, float32 [H, W]; 0 for sky) at video times `times_s`,
+    each multiplied by `scale` (a wrong depth model, for the disagreement check)."""
+    rng = np.random.default_rng(spec.seed)
+    gt = walk_poses(spec)
+    tiles = _planes(spec, float(gt[:, 1].min()), float(gt[:, 1].max()), rng)
+    u, v = np.meshgrid(np.arange(spec.width) + 0.5, np.arange(spec.height) + 0.5)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(spec.K).T  # z = 1 in the camera
+    out = []
+    for ts in times_s:
+        k = int(round(ts * spec.fps))
+        _, x, y, yaw = gt[k]
+        R, C = camera_pose(x, y, yaw + float(pan_offset(spec, np.array([ts]))[0]), spec.camera_height_m)
+        d_world = rays @ R  # R.T @ ray, per pixel
+        depth = np.zeros((spec.height, spec.width), np.float32)
+        for o, A, B, _tex in tiles:
+            nrm = np.cross(A, B)
+            denom = d_world @ nrm
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z = ((o - C) @ nrm) / denom
+            hit = (z > 0.1) & np.isfinite(z)
+            p = C + z[..., None] * d_world
+            a = (p - o) @ A / (A @ A)
+            b = (p - o) @ B / (B @ B)
+            hit &= (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
+            closer = hit & ((depth == 0) | (z < depth))
+            depth[closer] = z[closer]
+        out.append(depth * scale)
+    return out
+
+
+def write_depth_for_frames(spec: StreetSpec, video_json: Path, out_dir: Path, every: int = 3, scale: float = 1.0) -> int:
+    """True depth maps (`depth_maps`) of every `every`-th kept frame of an extract_frames `video.json`,
+    as `out_dir/<frame stem>.npy` (float32 metres), each times `scale`; returns how many were written."""
+    kept = json.loads(Path(video_json).read_text())["kept"][::every]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    maps = depth_maps(spec, [k["pts_ns"] / 1e9 for k in kept], scale)
+    for k, d in zip(kept, maps, strict=True):
+        np.save(out_dir / f"{Path(k['file']).stem}.npy", d.astype(np.float32))
+    return len(kept)
