@@ -177,6 +177,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         return 0
     if args.scale_from:
         cfg = dataclasses.replace(cfg, primary=args.scale_from)
+    if cfg.primary == "metric_depth" and not args.depth:
+        raise ConfigError(None, "--scale-from", "metric_depth needs depth maps", "pass --depth DIR (<frame stem>.npy per frame)")
     res = reconstruct_sfm.run(cfg, [Path(p) for p in args.frames], Path(args.out), overwrite=args.overwrite,
                               depth_dir=Path(args.depth) if args.depth else None, workers=args.workers, progress=not args.quiet)
     _report_skips(res)

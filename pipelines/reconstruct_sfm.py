@@ -43,6 +43,7 @@ from socnav_data.episode import Camera, EpisodeMeta, PoseTrack, ScaleCheck, Scal
 from socnav_data.errors import ConfigError, QualityCheckError, ScaleDisagreementError, SocnavError
 from socnav_data.io.colmap import Model, SfmError, SfmOptions
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, tree_digest, write_manifest
+from socnav_data.plots import trajectory_sheet
 from socnav_data.video.backend import Attempt, Reconstructor, get_backend
 from socnav_data.video.quality import Failure, QualitySpec, check_model
 from socnav_data.video.scale import ScaleSpec, depth_scale, fit_ground, to_ground_plane, walking_speed_mps, windowed_scale
@@ -51,6 +52,7 @@ from socnav_data.video.stitch import Piece, Segment, StitchSpec, stitch
 from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
 
 STAGE = "reconstruct_sfm"
+PICTURE = "_trajectories.png"
 TYPICAL_WALK_MPS = 1.4
 SCALE_METHODS = ("camera_height", "metric_depth")
 # Rejections another seed or mapper may cure (a mis-registered stretch); too short a model is not one.
@@ -238,6 +240,8 @@ def _evaluate(v: _Video, m: Model, label: str) -> tuple[Piece | None, list[Failu
     }
     if ds is not None:
         info["metric_depth"] = {"frames": ds.frames, "points": ds.points, "spread": round(ds.spread, 4)}
+    if primary != cfg.primary:  # e.g. metric_depth asked for, but no depth map falls on this model
+        info["primary_requested"] = cfg.primary
     if failures:
         return None, failures
     return Piece(m.names, t_ns, x, y, yaw, {**info, "camera": cam}), []
@@ -276,7 +280,7 @@ def _chunk(v: _Video, ch: dict[str, Any], counts: Counter[str]) -> tuple[list[Pi
                 pieces.append(piece)
             else:
                 rejected.append({"label": label, "frames": len(m.names), "failures": [f.as_dict() for f in fails]})
-        accepted = sum(len(p.names) for p in pieces)
+        accepted = len({n for p in pieces for n in p.names})  # sub-models of one chunk may share frames
         tried.append({"attempt": att.label, "models": len(models), "accepted": len(pieces), "accepted_frames": accepted,
                       "rejected": [r["failures"][0]["code"] for r in rejected]})
         if best is None or accepted > best[0]:
@@ -285,6 +289,7 @@ def _chunk(v: _Video, ch: dict[str, Any], counts: Counter[str]) -> tuple[list[Pi
             break
     assert best is not None
     counts["retries"] += len(tried) - 1
+    counts["primary_fallback"] += sum(1 for p in best[1] if "primary_requested" in p.info)
     for r in best[2]:
         counts[f"model_{r['failures'][0]['code']}"] += 1
     return best[1], {"chunk": ch["chunk"], "frames": len(names), "accepted_frames": best[0], "attempts": tried,
@@ -308,9 +313,14 @@ def reconstruct_video(folder: Path, cfg: Config, out_dir: Path, depth_dir: Path 
             got, logged = _chunk(v, ch, counts)
             pieces += got
             chunk_log.append(logged)
+            why = ", ".join(r["failures"][0]["code"] for r in logged["rejected"])
+            log.info("%s chunk %d/%d: %d of %d frames in %d accepted model(s) after %d attempt(s)%s", rec["id"], ch["chunk"] + 1,
+                     len(rec["chunks"]), logged["accepted_frames"], logged["frames"], len(got), len(logged["attempts"]),
+                     f"; rejected: {why}" if why else "")
         segments, events = stitch(pieces, cfg.stitch)
         counts.update(f"stitch_{e['result']}" + (f"_{e['reason']}" if "reason" in e else "") for e in events)
         shutil.rmtree(tmp / "_sfm", ignore_errors=True)
+        counts = +counts  # drop zero counts
         episodes = []
         for seg in segments:
             for part in _split_at_gaps(seg, rec, cfg):
@@ -478,6 +488,9 @@ def run(cfg: Config, inputs: list[Path], out_dir: Path, *, depth_dir: Path | Non
             files.append({"path": e["id"], "sha256": tree_digest(dest),
                           "bytes": sum(p.stat().st_size for p in dest.rglob("*") if p.is_file()), "samples": e["frames"]})
     shutil.rmtree(units)
+    # The picture to check a reconstruction at a glance: each video's segments top-down (each segment in its
+    # own frame: origin at its first camera), stops circled.
+    trajectory_sheet([staging / f["path"] for f in files], staging / PICTURE)
     kept = sum(i["kept_frames"] for i in infos.values())
     accepted = sum(i["accepted_frames"] for i in infos.values())
     manifest = {"stage": STAGE, "kind": "episode.v1", "config": config_dict(cfg), "config_hash": chash, "inputs": inputs_list,

@@ -86,3 +86,14 @@ def test_preview_draws_a_png(tmp_path, episodes_dir, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["preview", str(tmp_path / "empty"), "--out", str(png)]) == 1
     assert "no samples to preview" in capsys.readouterr().err
+
+
+def test_reconstruct_options_are_checked_before_any_work(tmp_path, capsys):
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--scale-from", "metric_depth"]) == 2
+    assert "metric_depth needs depth maps" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", "500,500"]) == 2
+    assert "fx,fy,cx,cy" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--set", "retries=seed,twice"]) == 2
+    assert "'seed' or 'mapper'" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--depth", str(tmp_path / "none")]) in (1, 2)
+    assert not (tmp_path / "o").exists()

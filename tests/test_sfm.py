@@ -98,6 +98,18 @@ def test_video_to_metric_episode_to_shards(tmp_path, capsys):
     assert 7.0 < stop.start_ns / 1e9 < 9.0 and 10.0 < stop.end_ns / 1e9 < 12.0
     assert main(["build-samples", str(tmp_path / "eps"), "--out", str(tmp_path / "samples"), "-q"]) == 0
     assert main(["validate", str(tmp_path / "samples"), "-q"]) == 0
+    assert (tmp_path / "eps" / "_trajectories.png").is_file()
+
+    # The same frames scaled by metric depth maps (here the true ones, as a metric-depth model would give).
+    from socnav_data.video.synthetic import write_depth_for_frames
+
+    vjson = next((tmp_path / "frames").glob("*/video.json"))
+    write_depth_for_frames(spec, vjson, tmp_path / "depth", every=5)
+    assert main(["reconstruct", str(tmp_path / "frames"), "--out", str(tmp_path / "eps_d"), "--intrinsics", "500,500,320,180",
+                 "--depth", str(tmp_path / "depth"), "--scale-from", "metric_depth", "-q"]) == 0
+    (ep_d,) = [read_episode(p) for p in find_episodes([tmp_path / "eps_d"])]
+    assert ep_d.meta.scale.method == "metric_depth"
+    assert abs(ep_d.meta.scale.metres_per_unit / ep.meta.scale.metres_per_unit - 1) < 0.03
 
 
 # ---- the audited pipeline: determinism, metric depth, gaps, chunk joins, typed failures ----------------

@@ -416,8 +416,9 @@ def test_stitch_splits_a_misaligned_piece():
     assert len(segs) == 2
     assert events[0]["result"] == "split" and events[0]["reason"] == "misaligned"
     assert events[0]["rmse_m"] > 0.25
-    assert segs[0].names == a.names and segs[1].names == b.names
-    np.testing.assert_array_equal(segs[1].x_m, b.x_m)  # left in its own frame
+    after = b.t_ns > a.t_ns[-1]  # a frame is in one segment only: the second starts after the first ends
+    assert segs[0].names == a.names and segs[1].names == [n for n, k in zip(b.names, after, strict=True) if k]
+    np.testing.assert_array_equal(segs[1].x_m, b.x_m[after])  # left in its own frame
 
 
 def test_stitch_never_bridges_a_gap():

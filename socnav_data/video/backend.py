@@ -12,6 +12,7 @@ checks, chunk stitching) is backend-independent.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
@@ -52,8 +53,16 @@ class ColmapBackend:
         return colmap_reconstruct(image_dir, names, work_dir, replace(self.opts, mapper=attempt.mapper), map_seed=attempt.seed)
 
 
+BACKENDS: dict[str, Callable[[SfmOptions], Reconstructor]] = {"colmap": ColmapBackend}
+
+
+def register_backend(name: str, factory: Callable[[SfmOptions], Reconstructor]) -> None:
+    """Make `factory(sfm_options)` the reconstructor of config `backend = name` (in this process)."""
+    BACKENDS[name] = factory
+
+
 def get_backend(name: str, opts: SfmOptions) -> Reconstructor:
-    if name == "colmap":
-        return ColmapBackend(opts)
-    raise ConfigError(None, "backend", f"{name!r}: only 'colmap' is built in",
-                      "a GPU reconstructor would implement video.backend.Reconstructor")
+    if name not in BACKENDS:
+        raise ConfigError(None, "backend", f"{name!r}: known are {', '.join(sorted(BACKENDS))}",
+                          "a GPU reconstructor implements video.backend.Reconstructor and calls register_backend")
+    return BACKENDS[name](opts)

@@ -8,7 +8,8 @@ frames (a 2-D rotation and translation; the scale of each is already metric, and
 similarity fit is kept as a check), ignoring the first and last `edge_s` seconds of each (where a model
 is least constrained). The join is made at the straightest shared frame (least yaw rate). Pieces that
 share too few frames, align worse than `max_rmse_m`, or disagree in scale by more than
-`max_relative_scale` start a new segment instead: a gap in the video is never bridged.
+`max_relative_scale` start a new segment instead (from the frames after the previous segment's end: a
+frame is in one segment only): a gap in the video is never bridged.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def stitch(pieces: list[Piece], spec: StitchSpec = StitchSpec()) -> tuple[list[S
         if why:
             events.append({**ev, "result": "split", "reason": why})
             segments.append(cur)
+            p = _after(p, int(cur.t_ns[-1]))  # a frame goes to one segment only
             cur, last = _start(p), p
             continue
         theta = float(np.arctan2(R[1, 0], R[0, 0]))
@@ -111,6 +113,12 @@ def stitch(pieces: list[Piece], spec: StitchSpec = StitchSpec()) -> tuple[list[S
     if cur is not None:
         segments.append(cur)
     return segments, events
+
+
+def _after(p: Piece, t_ns: int) -> Piece:
+    """`p` without its frames at or before `t_ns`."""
+    k = p.t_ns > t_ns
+    return Piece([n for n, keep in zip(p.names, k, strict=True) if keep], p.t_ns[k], p.x_m[k], p.y_m[k], p.yaw_rad[k], p.info)
 
 
 def _start(p: Piece) -> Segment:
