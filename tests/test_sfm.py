@@ -267,3 +267,25 @@ def test_a_video_without_texture_fails_with_sfm_failed(tmp_path):
     ef.run(ef.PRESETS["default"], [tmp_path / "fog.mp4"], tmp_path / "frames", progress=False)
     with pytest.raises(SfmError, match="too few frames registered"):
         rs.run(_cfg(), [tmp_path / "frames"], tmp_path / "eps", progress=False)
+
+
+@pytest.mark.slow
+def test_a_long_walk_with_u_turns_is_chunked_and_joined_off_the_turns(tmp_path):
+    from pipelines import reconstruct_sfm as rs
+
+    spec = StreetSpec(duration_s=84.0, u_turns=(22.0, 52.0), u_turn_s=8.0, street_half_width_m=8.0, start_y_m=-3.6)
+    gt = write_street_video(tmp_path / "long.mp4", spec)
+    assert abs(gt[-1, 3] - 2 * np.pi) < 1e-6  # two left U-turns: back along the street, then out again
+    ef.run(ef.PRESETS["default"], [tmp_path / "long.mp4"], tmp_path / "frames", progress=False)
+    rec = json.loads(next((tmp_path / "frames").glob("*/video.json")).read_text())
+    assert len(rec["chunks"]) == 2 and rec["counts"].get("scene_cuts", 0) == 0  # a U-turn is not a cut
+    # The second chunk starts up to 5 s before its nominal 51 s so that the overlap turns less.
+    assert 46.0 <= rec["chunks"][1]["start_ns"] / 1e9 < 51.0
+    res = rs.run(_cfg(), [tmp_path / "frames"], tmp_path / "eps", progress=False)
+    eps = _episodes(tmp_path / "eps")
+    assert res.manifest["stats"]["accepted_share"] > 0.9
+    assert all(_rigid_ate(ep, gt, spec.fps) < 0.3 for ep in eps)
+    joins = [j for ep in eps for j in ep.meta.extra["joins"]]
+    assert any(j["from"].startswith("c00") and j["to"].startswith("c01") for j in joins)  # across the chunks
+    for j in joins:  # joined where the walk is straight, never inside a U-turn
+        assert not any(t0 + 1.0 < j["at_ns"] / 1e9 < t0 + spec.u_turn_s - 1.0 for t0 in spec.u_turns)
