@@ -97,3 +97,9 @@ def test_reconstruct_options_are_checked_before_any_work(tmp_path, capsys):
     assert "'seed' or 'mapper'" in capsys.readouterr().err
     assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--depth", str(tmp_path / "none")]) in (1, 2)
     assert not (tmp_path / "o").exists()
+
+
+def test_loop_detection_without_a_vocabulary_tree_says_what_to_do(tmp_path, capsys):
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--set", "sfm.loop_detection=true"]) == 2
+    err = capsys.readouterr().err
+    assert "sfm.vocab_tree_path" in err and "vocabulary tree" in err

@@ -42,6 +42,8 @@ class SfmOptions:
     first_octave: int = 0
     sequential_overlap: int = 10
     quadratic_overlap: bool = False
+    loop_detection: bool = False  # loop closure in sequential matching: needs a COLMAP vocabulary-tree file
+    vocab_tree_path: str | None = None
     init_max_forward_motion: float = 1.0
     init_min_tri_angle_deg: float = 4.0
     min_model_size: int = 10  # sub-models with fewer registered frames are not returned
@@ -54,6 +56,10 @@ class SfmOptions:
     def __post_init__(self) -> None:
         if self.mapper not in ("incremental", "global"):
             raise ConfigError(None, "sfm.mapper", f"{self.mapper!r}: use incremental or global")
+        if self.loop_detection and not (self.vocab_tree_path and Path(self.vocab_tree_path).is_file()):
+            raise ConfigError(None, "sfm.vocab_tree_path", f"{self.vocab_tree_path!r} is not a file: loop detection needs one",
+                              "download a COLMAP vocabulary tree (e.g. vocab_tree_flickr100K_words32K.bin) and set "
+                              "sfm.vocab_tree_path, or leave sfm.loop_detection off")
         if self.camera is not None and (len(self.camera) != 4 or min(self.camera[:2]) <= 0):
             raise ConfigError(None, "sfm.camera", f"{self.camera}: need fx,fy,cx,cy with fx, fy > 0")
 
@@ -124,7 +130,8 @@ def _database(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOption
 
     db = work_dir / "database.db"
     key = json.dumps({"names": list(names), "dir": str(image_dir), "features": [opts.max_image_size, opts.max_num_features,
-                      opts.first_octave, opts.sequential_overlap, opts.quadratic_overlap, opts.camera, opts.seed]})
+                      opts.first_octave, opts.sequential_overlap, opts.quadratic_overlap, opts.camera, opts.seed,
+                      opts.loop_detection, opts.vocab_tree_path]})
     if db.is_file() and (work_dir / "database.key").is_file() and (work_dir / "database.key").read_text() == key:
         return db
     if work_dir.exists():
@@ -146,6 +153,9 @@ def _database(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOption
     pairing = pycolmap.SequentialPairingOptions()
     pairing.overlap = opts.sequential_overlap
     pairing.quadratic_overlap = opts.quadratic_overlap
+    if opts.loop_detection:
+        pairing.loop_detection = True
+        pairing.vocab_tree_path = str(opts.vocab_tree_path)
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = opts.seed  # otherwise two-view RANSAC seeds itself from the clock
     matching = pycolmap.FeatureMatchingOptions()
