@@ -171,15 +171,20 @@ def _database(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOption
 def _incremental(db: Path, image_dir: Path, sparse: Path, opts: SfmOptions, seed: int):
     import pycolmap
 
-    pipeline = pycolmap.IncrementalPipelineOptions()
-    pipeline.num_threads = opts.mapper_threads
-    pipeline.random_seed = seed
-    pipeline.mapper.random_seed = seed
+    pipeline = _seeded(pycolmap.IncrementalPipelineOptions(), opts, seed)
     pipeline.mapper.init_max_forward_motion = opts.init_max_forward_motion
     pipeline.mapper.init_min_tri_angle = opts.init_min_tri_angle_deg
     if opts.camera is not None:
         _hold_intrinsics(pipeline, "ba_")
     return pycolmap.incremental_mapping(db, image_dir, sparse, options=pipeline)
+
+
+def _seeded(pipeline, opts: SfmOptions, seed: int):
+    """Either mapper's options seeded and on `mapper_threads` (1: the same bytes every run)."""
+    pipeline.num_threads = opts.mapper_threads
+    pipeline.random_seed = seed
+    pipeline.mapper.random_seed = seed
+    return pipeline
 
 
 def _hold_intrinsics(options, prefix: str = "") -> None:
@@ -192,10 +197,7 @@ def _hold_intrinsics(options, prefix: str = "") -> None:
 def _global(db: Path, image_dir: Path, sparse: Path, opts: SfmOptions, seed: int):
     import pycolmap
 
-    pipeline = pycolmap.GlobalPipelineOptions()
-    pipeline.num_threads = opts.mapper_threads
-    pipeline.random_seed = seed
-    pipeline.mapper.random_seed = seed
+    pipeline = _seeded(pycolmap.GlobalPipelineOptions(), opts, seed)
     pipeline.mapper.num_threads = opts.mapper_threads
     if opts.camera is not None:
         _hold_intrinsics(pipeline.mapper.bundle_adjustment)
