@@ -32,7 +32,7 @@ import shutil
 import zipfile
 from collections import Counter
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,7 @@ import numpy as np
 from socnav_data.engine import run_items
 from socnav_data.episode import Camera, EpisodeMeta, PoseTrack, ScaleCheck, ScaleRecord, TagSpan, write_episode
 from socnav_data.errors import ConfigError, QualityCheckError, ScaleDisagreementError, SocnavError
-from socnav_data.io.colmap import Model, SfmError, SfmOptions
+from socnav_data.io.colmap import CAMERA_PARAMS, Model, SfmError, SfmOptions
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, tree_digest, write_manifest
 from socnav_data.plots import trajectory_sheet
 from socnav_data.video.backend import Attempt, Reconstructor, get_backend
@@ -173,6 +173,7 @@ class _Video:
     depth: DepthMaps
     t_of: dict[str, int]
     work: Path
+    held: str | None = None  # with estimated intrinsics: the piece whose estimate later chunks hold fixed
 
     @property
     def size(self) -> tuple[int, int]:
@@ -191,7 +192,7 @@ def _evaluate(v: _Video, m: Model, label: str) -> tuple[Piece | None, list[Failu
     K = _intrinsics_matrix(cam)
     failures = []
     given = cfg.sfm.camera is not None
-    if not given and not 0.3 * w < cam.fx < 3.0 * w:
+    if not given and v.held is None and not 0.3 * w < cam.fx < 3.0 * w:
         failures.append(Failure("implausible_focal", cam.fx / w, 3.0))
     fit = fit_ground(m, K, h, cfg.scale)
     if fit is None:
@@ -234,8 +235,8 @@ def _evaluate(v: _Video, m: Model, label: str) -> tuple[Piece | None, list[Failu
         "window_scale": {"min": round(float(mpu * window.min() / fit.metres_per_unit), 6), "applied": bool(drifts),
                          "max": round(float(mpu * window.max() / fit.metres_per_unit), 6), "spread": round(window_spread, 4)},
         "uncertainty_rel": round(math.sqrt(fit_sd**2 + prior_sd**2 + focal_sd**2), 4),
-        "intrinsics": {"source": "given" if given else "estimated", "model": m.camera_model,
-                       "params": [round(p, 4) for p in m.intrinsics], "focal_rel_sd": focal_sd},
+        "intrinsics": {"source": "given" if given else "estimated" if v.held is None else f"estimated in {v.held}",
+                       "model": m.camera_model, "params": [round(p, 4) for p in m.intrinsics], "focal_rel_sd": focal_sd},
         "checks": [{"method": c.method, "metres_per_unit": c.metres_per_unit, "agrees": c.agrees} for c in checks],
     }
     if ds is not None:
@@ -244,7 +245,7 @@ def _evaluate(v: _Video, m: Model, label: str) -> tuple[Piece | None, list[Failu
         info["primary_requested"] = cfg.primary
     if failures:
         return None, failures
-    return Piece(m.names, t_ns, x, y, yaw, {**info, "camera": cam}), []
+    return Piece(m.names, t_ns, x, y, yaw, {**info, "camera": cam, "intrinsics_raw": (m.camera_model, tuple(m.intrinsics))}), []
 
 
 def _attempts(cfg: Config) -> list[Attempt]:
@@ -309,14 +310,31 @@ def reconstruct_video(folder: Path, cfg: Config, out_dir: Path, depth_dir: Path 
         v = _Video(rec, folder, cfg, get_backend(cfg.backend, cfg.sfm), DepthMaps(depth_files(depth_dir, rec)),
                    {Path(k["file"]).name: k["pts_ns"] for k in rec["kept"]}, tmp / "_sfm")
         pieces, chunk_log = [], []
-        for ch in rec["chunks"]:
+        order = list(rec["chunks"])
+        if cfg.sfm.camera is None:
+            # Self-calibration is weak on straight forward walking (the focal length trades off against the
+            # radial term: 300 px and k = 0.6 on two straight 20 s chunks of a 500 px synthetic camera, 495 px
+            # on the one with a bend). The chunk that turns most (image shift, the turn proxy) goes first and
+            # its estimate is held for the others.
+            turn = {c["chunk"]: sum(abs(rec["kept"][i].get("shift_px", 0.0)) for i in c["frames"]) for c in order}
+            order.sort(key=lambda c: (-round(turn[c["chunk"]], 3), c["chunk"]))
+        for ch in order:
             got, logged = _chunk(v, ch, counts)
             pieces += got
             chunk_log.append(logged)
+            if cfg.sfm.camera is None and v.held is None and got:
+                # One camera per video: the first accepted estimate is held fixed for the later chunks, so that
+                # chunks joined on shared frames share a focal length (the metric scale follows it).
+                best = max(got, key=lambda p: len(p.names))
+                model, params = best.info["intrinsics_raw"]
+                if model in CAMERA_PARAMS:
+                    v.held = best.info["label"]
+                    v.backend = get_backend(cfg.backend, replace(cfg.sfm, camera=params, camera_model=model))
             why = ", ".join(r["failures"][0]["code"] for r in logged["rejected"])
             log.info("%s chunk %d/%d: %d of %d frames in %d accepted model(s) after %d attempt(s)%s", rec["id"], ch["chunk"] + 1,
                      len(rec["chunks"]), logged["accepted_frames"], logged["frames"], len(got), len(logged["attempts"]),
                      f"; rejected: {why}" if why else "")
+        chunk_log.sort(key=lambda c: c["chunk"])
         segments, events = stitch(pieces, cfg.stitch)
         counts.update(f"stitch_{e['result']}" + (f"_{e['reason']}" if "reason" in e else "") for e in events)
         shutil.rmtree(tmp / "_sfm", ignore_errors=True)
@@ -398,7 +416,7 @@ def _write(rec, folder, seg: Segment, part, k: int, cfg: Config, tmp: Path) -> d
         spans = [TagSpan("stationary", int(pt[max(0, r[0] - 1)]), int(pt[r[-1]])) for r in runs]
     ep_id = f"{rec['id']}_s{k:02d}"
     first = seg.pieces[0]
-    pieces = [{k2: v for k2, v in p.items() if k2 != "camera"} for p in seg.pieces]
+    pieces = [{k2: v for k2, v in p.items() if k2 not in ("camera", "intrinsics_raw")} for p in seg.pieces]
     unc = max(p["uncertainty_rel"] for p in pieces)
     kept_in_span = sum(1 for kf in rec["kept"] if t_ns[0] <= kf["pts_ns"] <= t_ns[-1])
     meta = EpisodeMeta(

@@ -289,3 +289,31 @@ def test_a_long_walk_with_u_turns_is_chunked_and_joined_off_the_turns(tmp_path):
     assert any(j["from"].startswith("c00") and j["to"].startswith("c01") for j in joins)  # across the chunks
     for j in joins:  # joined where the walk is straight, never inside a U-turn
         assert not any(t0 + 1.0 < j["at_ns"] / 1e9 < t0 + spec.u_turn_s - 1.0 for t0 in spec.u_turns)
+
+
+@pytest.mark.slow
+def test_estimated_intrinsics_are_estimated_once_per_video(tmp_path):
+    from dataclasses import replace
+
+    from pipelines import reconstruct_sfm as rs
+
+    spec = StreetSpec(duration_s=40.0, turn_at_s=24.0)
+    gt = write_street_video(tmp_path / "walk.mp4", spec)
+    ef.run(replace(ef.PRESETS["default"], chunk_s=20.0, overlap_s=8.0), [tmp_path / "walk.mp4"], tmp_path / "frames",
+           progress=False)
+    rs.run(rs.PRESETS["default"], [tmp_path / "frames"], tmp_path / "eps", progress=False)  # no --intrinsics
+    eps = _episodes(tmp_path / "eps")
+    pieces = [p for ep in eps for p in ep.meta.extra["pieces"]]
+    # Estimated once, on the chunk that turns most (the bend at 24-28 s), and held for the others.
+    (first,) = [p for p in pieces if p["intrinsics"]["source"] == "estimated"]
+    assert first["intrinsics"]["model"] == "SIMPLE_RADIAL"
+    chunks = json.loads(next((tmp_path / "frames").glob("*/video.json")).read_text())["chunks"]
+    bend = [c["chunk"] for c in chunks if c["start_ns"] <= 24e9 and c["end_ns"] >= 28e9]
+    assert int(first["label"][1:3]) in bend
+    later = [p for p in pieces if p is not first]
+    assert later and all(p["intrinsics"]["source"] == f"estimated in {first['label']}" for p in later)
+    assert all(p["intrinsics"]["params"] == first["intrinsics"]["params"] for p in later)  # held fixed
+    assert abs(first["intrinsics"]["params"][0] / spec.focal_px - 1) < 0.05
+    for ep in eps:
+        assert ep.meta.scale.uncertainty_rel > 0.12  # the estimated focal widens it (0.10 with given intrinsics)
+        assert _rigid_ate(ep, gt, spec.fps) < 0.3

@@ -35,6 +35,10 @@ class SfmError(SocnavError):
     code = "sfm_failed"
 
 
+CAMERA_PARAMS = {"PINHOLE": ("fx", "fy", "cx", "cy"), "SIMPLE_PINHOLE": ("f", "cx", "cy"),
+                 "SIMPLE_RADIAL": ("f", "cx", "cy", "k")}
+
+
 @dataclass(frozen=True)
 class SfmOptions:
     max_image_size: int = 640
@@ -51,7 +55,8 @@ class SfmOptions:
     mapper_threads: int = 1  # incremental mapping: 1 keeps bundle adjustment's sums in one order (same bytes)
     seed: int = 0
     mapper: str = "incremental"  # or "global" (GLOMAP): slower and less reliable here, kept as a retry
-    camera: tuple[float, float, float, float] | None = None  # fx, fy, cx, cy when known; else estimated
+    camera: tuple[float, ...] | None = None  # the camera's parameters when known (held fixed); else estimated
+    camera_model: str = "PINHOLE"  # of `camera`: PINHOLE fx,fy,cx,cy; SIMPLE_RADIAL f,cx,cy,k (an earlier estimate)
 
     def __post_init__(self) -> None:
         if self.mapper not in ("incremental", "global"):
@@ -60,8 +65,11 @@ class SfmOptions:
             raise ConfigError(None, "sfm.vocab_tree_path", f"{self.vocab_tree_path!r} is not a file: loop detection needs one",
                               "download a COLMAP vocabulary tree (e.g. vocab_tree_flickr100K_words32K.bin) and set "
                               "sfm.vocab_tree_path, or leave sfm.loop_detection off")
-        if self.camera is not None and (len(self.camera) != 4 or min(self.camera[:2]) <= 0):
-            raise ConfigError(None, "sfm.camera", f"{self.camera}: need fx,fy,cx,cy with fx, fy > 0")
+        want = CAMERA_PARAMS.get(self.camera_model)
+        if want is None:
+            raise ConfigError(None, "sfm.camera_model", f"{self.camera_model!r}: use one of {', '.join(CAMERA_PARAMS)}")
+        if self.camera is not None and (len(self.camera) != len(want) or self.camera[0] <= 0):
+            raise ConfigError(None, "sfm.camera", f"{self.camera}: {self.camera_model} needs {','.join(want)} with a focal > 0")
 
 
 @dataclass(frozen=True)
@@ -117,8 +125,8 @@ def _reader(opts: SfmOptions):
 
     reader = pycolmap.ImageReaderOptions()
     if opts.camera is not None:
-        reader.camera_model = "PINHOLE"
-        reader.camera_params = ",".join(f"{v:.6f}" for v in opts.camera)
+        reader.camera_model = opts.camera_model
+        reader.camera_params = ",".join(f"{v:.10g}" for v in opts.camera)
     else:
         reader.camera_model = "SIMPLE_RADIAL"
     return reader
@@ -129,9 +137,9 @@ def _database(image_dir: Path, names: list[str], work_dir: Path, opts: SfmOption
     import pycolmap
 
     db = work_dir / "database.db"
-    key = json.dumps({"names": list(names), "dir": str(image_dir), "features": [opts.max_image_size, opts.max_num_features,
-                      opts.first_octave, opts.sequential_overlap, opts.quadratic_overlap, opts.camera, opts.seed,
-                      opts.loop_detection, opts.vocab_tree_path]})
+    key = json.dumps({"names": list(names), "dir": str(image_dir), "features": [
+        opts.max_image_size, opts.max_num_features, opts.first_octave, opts.sequential_overlap, opts.quadratic_overlap,
+        opts.camera, opts.camera_model, opts.seed, opts.loop_detection, opts.vocab_tree_path]})
     if db.is_file() and (work_dir / "database.key").is_file() and (work_dir / "database.key").read_text() == key:
         return db
     if work_dir.exists():
