@@ -264,7 +264,8 @@ def _chunk(v: _Video, ch: dict[str, Any], counts: Counter[str]) -> tuple[list[Pi
     names = [Path(v.rec["kept"][i]["file"]).name for i in ch["frames"]]
     tried: list[dict[str, Any]] = []
     best: tuple[int, list[Piece], list[dict[str, Any]]] | None = None
-    for att in _attempts(v.cfg):
+    attempts = _attempts(v.cfg)
+    for att in attempts:
         try:
             models = v.backend.reconstruct(v.folder / "frames", names, v.work / f"chunk{ch['chunk']:03d}", att)
         except SfmError as exc:
@@ -275,7 +276,7 @@ def _chunk(v: _Video, ch: dict[str, Any], counts: Counter[str]) -> tuple[list[Pi
             continue
         pieces, rejected = [], []
         for mi, m in enumerate(models):
-            label = f"c{ch['chunk']:02d}m{mi}" + ("" if att == _attempts(v.cfg)[0] else f"@{att.label}")
+            label = f"c{ch['chunk']:02d}m{mi}" + ("" if att == attempts[0] else f"@{att.label}")
             piece, fails = _evaluate(v, m, label)
             if piece is not None:
                 pieces.append(piece)

@@ -101,8 +101,9 @@ def is_blank(spec: StreetSpec, t: float) -> bool:
     return any(t0 <= t < t0 + dur for t0, dur in spec.blank)
 
 
-def _planes(spec: StreetSpec, x_min: float, x_max: float, rng: np.random.Generator):
-    """(origin, u edge, v edge, texture) of every tile: ground, left and right facades."""
+def _planes(spec: StreetSpec, x_min: float, x_max: float, rng: np.random.Generator | None):
+    """(origin, u edge, v edge, texture) of every tile: ground, left and right facades (texture None
+    without `rng`: the geometry alone, for depth)."""
     tiles = []
     w, hgt, tile = spec.street_half_width_m, spec.facade_height_m, spec.tile_m
     x0 = x_min - 10.0
@@ -110,12 +111,16 @@ def _planes(spec: StreetSpec, x_min: float, x_max: float, rng: np.random.Generat
         x = x0 + k * tile
         for j in range(int(math.ceil(2 * w / tile))):
             y = -w + j * tile
-            tiles.append((np.array([x, y, 0.0]), np.array([tile, 0, 0.0]), np.array([0, min(tile, w - y), 0.0]), _texture(rng)))
+            tiles.append((np.array([x, y, 0.0]), np.array([tile, 0, 0.0]), np.array([0, min(tile, w - y), 0.0]), _tex(rng)))
         for side in (w, -w):
             for j in range(int(math.ceil(hgt / tile))):
                 up = np.array([0, 0, min(tile, hgt - j * tile)])
-                tiles.append((np.array([x, side, j * tile]), np.array([tile, 0, 0.0]), up, _texture(rng)))
+                tiles.append((np.array([x, side, j * tile]), np.array([tile, 0, 0.0]), up, _tex(rng)))
     return tiles
+
+
+def _tex(rng: np.random.Generator | None) -> np.ndarray | None:
+    return None if rng is None else _texture(rng)
 
 
 def _clip_near(poly: np.ndarray, near: float = 0.1) -> np.ndarray:
@@ -192,9 +197,8 @@ def write_street_video(path: Path, spec: StreetSpec = StreetSpec(), fourcc: str 
 def depth_maps(spec: StreetSpec, times_s: list[float], scale: float = 1.0) -> list[np.ndarray]:
     """True z-depth (metres along the optical axis, float32 [H, W]; 0 for sky) at video times `times_s`,
     each multiplied by `scale` (a wrong depth model, for the disagreement check)."""
-    rng = np.random.default_rng(spec.seed)
     gt = walk_poses(spec)
-    tiles = _planes(spec, float(gt[:, 1].min()), float(gt[:, 1].max()), rng)
+    tiles = _planes(spec, float(gt[:, 1].min()), float(gt[:, 1].max()), None)  # the same tiles, no textures
     u, v = np.meshgrid(np.arange(spec.width) + 0.5, np.arange(spec.height) + 0.5)
     rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(spec.K).T  # z = 1 in the camera
     out = []
