@@ -2,20 +2,24 @@
 
 A stage writes into `.{out}.partial/` beside its output folder, writes its manifest last and renames
 the folder into place. A rerun whose config hash and input digest match the existing manifest is
-skipped; a mismatch needs `overwrite`. A killed run leaves only the `.partial` folder, whose finished
-per-item units the next run reuses.
+skipped when the files it lists are intact; a mismatch needs `overwrite`, which only ever replaces a
+folder this stage wrote. A killed run leaves only the `.partial` folder, whose finished per-item units
+the next run reuses. A run holds the output's lock from start to end (`guarded_output`).
 """
 
 from __future__ import annotations
 
 import logging
 import shutil
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from socnav_data.errors import OutputExistsError
+from socnav_data.errors import OutputExistsError, SocnavError, UnsafeOutputError
 from socnav_data.manifest import MANIFEST_NAME, canonical_json, config_dict, read_manifest, sha256_text
+from socnav_data.outputs import OutputLock, check_location, file_problems
 
 log = logging.getLogger(__name__)
 
@@ -42,18 +46,44 @@ def partial_dir(out_dir: Path) -> Path:
     return out_dir.parent / f".{out_dir.name}.partial"
 
 
-def existing_output(out_dir: Path, cfg_hash: str, digest: str, overwrite: bool) -> dict[str, Any] | None:
-    """The manifest of a finished, matching output (skip the stage), or None to (re)build.
+@contextmanager
+def guarded_output(out_dir: Path, inputs: Iterable[Path]) -> Iterator[None]:
+    """Hold the output's lock for a whole run, after refusing an output that is, holds or lies inside an
+    input (`socnav_data.outputs`)."""
+    check_location(out_dir, inputs)
+    with OutputLock(out_dir):
+        yield
 
-    Raises `OutputExistsError` when a finished output with another config or inputs is in the way.
+
+def existing_output(out_dir: Path, cfg_hash: str, digest: str, overwrite: bool, *, stage: str,
+                    verify: bool = False) -> dict[str, Any] | None:
+    """The manifest of a finished, matching, intact output (skip the stage), or None to (re)build.
+
+    Only a folder whose manifest says `stage` wrote it is ever replaced: a folder without one (or with
+    another stage's) raises `UnsafeOutputError`, `overwrite` or not. A matching output whose listed files
+    are missing or changed in size (or sha256, with `verify`) is rebuilt. Raises `OutputExistsError`
+    when the output was built with another config or inputs and `overwrite` is not given.
     """
     if not (out_dir / MANIFEST_NAME).is_file():
-        if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
-            raise OutputExistsError(out_dir, None, "exists without a manifest", "pass --overwrite or pick another --out")
+        if out_dir.is_file() or (out_dir.exists() and any(out_dir.iterdir())):
+            raise UnsafeOutputError(out_dir, None, "exists and no socnav stage wrote it (no _manifest.json): not "
+                                    "replacing it, --overwrite or not",
+                                    f"pick another --out, or look at what it holds and remove it by hand (rm -r '{out_dir}')")
         return None
-    manifest = read_manifest(out_dir)
+    try:
+        manifest = read_manifest(out_dir)
+    except SocnavError as exc:
+        raise UnsafeOutputError(out_dir, MANIFEST_NAME, f"unreadable, so not replacing the folder: {exc.reason}",
+                                f"pick another --out, or remove it by hand (rm -r '{out_dir}')") from exc
+    if manifest["stage"] != stage:
+        raise UnsafeOutputError(out_dir, "stage", f"written by stage {manifest['stage']}, not {stage}: not replacing it",
+                                "pick another --out")
     if manifest["config_hash"] == cfg_hash and manifest["inputs_digest"] == digest and not overwrite:
-        return manifest
+        damaged = file_problems(out_dir, manifest["files"], deep=verify)
+        if not damaged:
+            return manifest
+        log.warning("%s: %d listed file(s) damaged (%s): rebuilding", out_dir, len(damaged), "; ".join(damaged[:3]))
+        return None
     if not overwrite:
         what = "config" if manifest["config_hash"] != cfg_hash else "inputs"
         raise OutputExistsError(out_dir, None, f"was built with other {what}", "pass --overwrite or pick another --out")

@@ -26,7 +26,7 @@ from socnav_data.samples import GOAL_POLICIES, SAMPLE_SCHEMA, BuildStats, Sample
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
 
-from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
+from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
 
 STAGE = "build_samples"
 log = logging.getLogger(__name__)
@@ -155,26 +155,34 @@ def run(
     overwrite: bool = False,
     workers: int = 1,
     progress: bool = True,
+    verify: bool = False,
 ) -> StageResult:
     """Build point-goal shards from Episode folders.
 
     Args:
         cfg: stage config.
         inputs: Episode folders, or folders holding them.
-        out_dir: dataset folder to create (shards + `_manifest.json`).
+        out_dir: dataset folder to create (shards + `_manifest.json`); locked for the run.
         overwrite: rebuild over an existing output built with another config or inputs.
         workers: processes for per-episode work (1 = in-process).
+        verify: the up-to-date check compares each listed file's sha256 too (not only its size).
 
     Returns:
         StageResult with counts by family, dataset, split and tag.
     """
     out_dir = Path(out_dir)
+    with guarded_output(out_dir, inputs):
+        return _run(cfg, [Path(p) for p in inputs], out_dir, overwrite, workers, progress, verify)
+
+
+def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, workers: int, progress: bool,
+         verify: bool) -> StageResult:
     log.info("build_samples config: %s", json.dumps(config_dict(cfg), sort_keys=True))
-    entries, skipped = _scan([Path(p) for p in inputs])
+    entries, skipped = _scan(inputs)
     inputs_list = [{"id": e["id"], "sha256": e["sha256"]} for e in entries]
     digest = inputs_digest(inputs_list)
     chash = config_hash(cfg)
-    done = existing_output(out_dir, chash, digest, overwrite)
+    done = existing_output(out_dir, chash, digest, overwrite, stage=STAGE, verify=verify)
     if done is not None:
         return StageResult(STAGE, out_dir, True, done["counts"], _summary(done, skipped=True), done)
     if not entries:

@@ -48,7 +48,7 @@ from socnav_data.manifest import (
 )
 from socnav_data.plots import trajectory_sheet
 
-from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
+from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
 
 STAGE = "convert_logs"
 UNIT_INFO = "_unit.json"
@@ -240,7 +240,7 @@ def _fingerprint_all(found: list[LogInput], workers: int, progress: bool) -> tup
 
 
 def run(cfg: LogPreset, inputs: list[Path], out_dir: Path, *, preset: str = "generic", overwrite: bool = False,
-        workers: int = 1, progress: bool = True) -> StageResult:
+        workers: int = 1, progress: bool = True, verify: bool = False) -> StageResult:
     """Convert robot logs into Episode folders under `out_dir` (+ `_manifest.json`).
 
     Args:
@@ -250,10 +250,19 @@ def run(cfg: LogPreset, inputs: list[Path], out_dir: Path, *, preset: str = "gen
         preset: the preset's name, recorded in the manifest.
         workers: processes, one input each.
 
+        verify: the up-to-date check compares each listed Episode's sha256 too (not only its size).
+
     Raises `SocnavError` when no input converts; otherwise failures are skips in the manifest.
+    `out_dir` is locked for the run.
     """
     out_dir = Path(out_dir)
-    found, skipped = discover([Path(p) for p in inputs])
+    with guarded_output(out_dir, inputs):
+        return _run(cfg, [Path(p) for p in inputs], out_dir, preset, overwrite, workers, progress, verify)
+
+
+def _run(cfg: LogPreset, inputs: list[Path], out_dir: Path, preset: str, overwrite: bool, workers: int, progress: bool,
+         verify: bool) -> StageResult:
+    found, skipped = discover(inputs)
     chash = config_hash(cfg)
     staging = partial_dir(out_dir)
     # Inputs are hashed first only where that can save work: a finished output to compare with (a rerun
@@ -261,11 +270,11 @@ def run(cfg: LogPreset, inputs: list[Path], out_dir: Path, *, preset: str = "gen
     if (out_dir / MANIFEST_NAME).is_file() or staging.exists():
         found, hash_skips = _fingerprint_all(found, workers, progress)
         skipped += hash_skips
-        done = existing_output(out_dir, chash, inputs_digest(_inputs_list(found)), overwrite)
+        done = existing_output(out_dir, chash, inputs_digest(_inputs_list(found)), overwrite, stage=STAGE, verify=verify)
         if done is not None:
             return StageResult(STAGE, out_dir, True, done["counts"], _summary(done, skipped=True), done)
     else:
-        existing_output(out_dir, chash, "", overwrite)  # only refuses a foreign folder in the way
+        existing_output(out_dir, chash, "", overwrite, stage=STAGE)  # only refuses a foreign folder in the way
     if not found:
         reasons = "; ".join(s["reason"] for s in skipped[:3])
         where = ", ".join(map(str, inputs))

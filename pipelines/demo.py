@@ -18,11 +18,13 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
-from socnav_data.errors import ValidationFailed
+from socnav_data.errors import UnsafeOutputError, ValidationFailed
 from socnav_data.logs.presets import presets
 from socnav_data.logs.synthetic_logs import BagSpec, write_bag
 from socnav_data.manifest import write_json_atomic
+from socnav_data.outputs import OutputLock
 from socnav_data.plots import contact_sheet, pick_rows
 from socnav_data.sim.synthetic import CitySpec, write_city
 from socnav_data.splits import SplitSpec
@@ -34,6 +36,7 @@ from . import build_samples, convert_logs, extract_frames, plan_trajectories, re
 from ._stage import StageResult
 
 STAGE = "demo"
+STAMP = "_demo.json"  # the spec a folder of demo inputs was generated from: only such folders are replaced
 
 
 DEMO_STREET = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at_s=10.0)
@@ -78,10 +81,8 @@ def _episodes(cfg: Config, folder: Path, overwrite: bool) -> list[Path]:
     """The demo's Episode folders, regenerated when the demo config changed (or on `overwrite`)."""
     spec = {"recordings": cfg.recordings, "episodes_per_recording": cfg.episodes_per_recording,
             "seed": cfg.seed, "walk": asdict(cfg.walk)}
-    stamp = folder / "_demo.json"
-    if folder.exists() and (overwrite or not stamp.is_file() or json.loads(stamp.read_text()) != spec):
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    if overwrite or not _current(folder, spec):
+        _reset(folder)
     paths = []
     for r in range(cfg.recordings):
         for e in range(cfg.episodes_per_recording):
@@ -90,17 +91,33 @@ def _episodes(cfg: Config, folder: Path, overwrite: bool) -> list[Path]:
                 make_episode(folder, ep_id, seed=cfg.seed * 1000 + r * 100 + e, spec=cfg.walk,
                              recording_id=f"demo_rec_{r:02d}", overwrite=True)
             paths.append(folder / ep_id)
-    write_json_atomic(stamp, spec)
+    write_json_atomic(folder / STAMP, spec)
     return paths
+
+
+def _current(folder: Path, spec: dict[str, Any]) -> bool:
+    """Whether `folder` holds the demo's inputs for `spec` (its stamp says so)."""
+    try:
+        return json.loads((folder / STAMP).read_text()) == spec
+    except (OSError, ValueError):
+        return False
+
+
+def _reset(folder: Path) -> None:
+    """Empty a folder of demo inputs for regeneration; one the demo did not write (no stamp) is refused."""
+    if folder.exists() and any(folder.iterdir()):
+        if not (folder / STAMP).is_file():
+            raise UnsafeOutputError(folder, None, "exists and the demo did not write it (no _demo.json): not replacing it",
+                                    "pick another --out for the demo")
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
 
 
 def _bags(cfg: Config, folder: Path) -> list[Path]:
     """The demo's bags, written with rosbags (rewritten when the spec changed: same spec, same bytes)."""
     spec = {"bags": cfg.bags, "bag": asdict(cfg.bag), "seed": cfg.seed}
-    stamp = folder / "_demo.json"
-    if folder.exists() and (not stamp.is_file() or json.loads(stamp.read_text()) != spec):
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    if not _current(folder, spec):
+        _reset(folder)
     paths = []
     for b in range(cfg.bags):
         path = folder / f"scand_like_{b:02d}.bag"
@@ -110,23 +127,21 @@ def _bags(cfg: Config, folder: Path) -> list[Path]:
             write_bag(tmp, replace(cfg.bag, seed=cfg.seed * 1000 + 500 + b))
             tmp.rename(path)
         paths.append(path)
-    write_json_atomic(stamp, spec)
+    write_json_atomic(folder / STAMP, spec)
     return paths
 
 
 def _video(street: StreetSpec, folder: Path, overwrite: bool, workers: int, progress: bool) -> StageResult:
     """The synthetic street video (rewritten when its spec changed), its frames and its metric Episodes."""
     spec_rec = json.loads(json.dumps(asdict(street)))  # as it reads back (tuples become lists)
-    stamp = folder / "_demo.json"
-    if folder.exists() and (not stamp.is_file() or json.loads(stamp.read_text()) != spec_rec):
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    if not _current(folder, spec_rec):
+        _reset(folder)
     video = folder / "street.mp4"
     if not video.is_file():
         tmp = folder / ".street.tmp.mp4"
         write_street_video(tmp, street)
         tmp.rename(video)
-    write_json_atomic(stamp, spec_rec)
+    write_json_atomic(folder / STAMP, spec_rec)
     extract_frames.run(extract_frames.PRESETS["default"], [video], folder / "frames", overwrite=overwrite, workers=workers,
                        progress=progress)
     cfg = reconstruct_sfm.PRESETS["default"]
@@ -136,8 +151,14 @@ def _video(street: StreetSpec, folder: Path, overwrite: bool, workers: int, prog
 
 
 def run(cfg: Config, out_dir: Path, *, overwrite: bool = False, workers: int = 1, progress: bool = True) -> StageResult:
-    """Build, shard and validate the demo dataset under `out_dir`; raises `ValidationFailed` on problems."""
+    """Build, shard and validate the demo dataset under `out_dir` (locked for the run); raises
+    `ValidationFailed` on problems."""
     out_dir = Path(out_dir)
+    with OutputLock(out_dir):
+        return _run(cfg, out_dir, overwrite, workers, progress)
+
+
+def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bool) -> StageResult:
     t0 = time.perf_counter()
     episodes = _episodes(cfg, out_dir / "episodes", overwrite)
     converted = None

@@ -32,7 +32,7 @@ from socnav_data.manifest import config_dict, inputs_digest, sha256_file, tree_d
 from socnav_data.schemas import check_record
 from socnav_data.video.frames import FrameSpec, chunks, select
 
-from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
+from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
 
 STAGE = "extract_frames"
 SCHEMA = "video_frames.v1"
@@ -146,15 +146,22 @@ def _extract_unit(unit: _Unit) -> dict[str, Any]:
 
 
 def run(cfg: FrameSpec, inputs: list[Path], out_dir: Path, *, overwrite: bool = False, workers: int = 1,
-        progress: bool = True) -> StageResult:
-    """Extract frames from videos into `out_dir` (one folder per video + `_manifest.json`)."""
+        progress: bool = True, verify: bool = False) -> StageResult:
+    """Extract frames from videos into `out_dir` (one folder per video + `_manifest.json`; locked for
+    the run); `verify` makes the up-to-date check compare sha256 too."""
     out_dir = Path(out_dir)
-    videos, skipped = discover([Path(p) for p in inputs])
+    with guarded_output(out_dir, inputs):
+        return _run(cfg, [Path(p) for p in inputs], out_dir, overwrite, workers, progress, verify)
+
+
+def _run(cfg: FrameSpec, inputs: list[Path], out_dir: Path, overwrite: bool, workers: int, progress: bool,
+         verify: bool) -> StageResult:
+    videos, skipped = discover(inputs)
     hashes = {str(v): sha256_file(v) for v in videos}
     inputs_list = [{"id": video_id(v, hashes[str(v)]), "sha256": hashes[str(v)]} for v in videos]
     digest = inputs_digest(inputs_list)
     chash = config_hash(cfg)
-    done = existing_output(out_dir, chash, digest, overwrite)
+    done = existing_output(out_dir, chash, digest, overwrite, stage=STAGE, verify=verify)
     if done is not None:
         return StageResult(STAGE, out_dir, True, done["counts"], _summary(done, True), done)
     if not videos:

@@ -40,7 +40,7 @@ from socnav_data.sim.trajectories import (
     sample_standard_grid,
 )
 
-from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
+from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
 
 STAGE = "plan_trajectories"
 SCHEMA = "trajectory.v1"
@@ -176,10 +176,17 @@ def plan_map(cfg: Config, m: OccupancyMap, g: nx.Graph | None,
     return standards, recoveries
 
 
-def run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, *, overwrite: bool = False) -> StageResult:
-    """Plan trajectories on one map (see module docstring); returns counts and rejection reasons."""
+def run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, *, overwrite: bool = False,
+        verify: bool = False) -> StageResult:
+    """Plan trajectories on one map (see module docstring); returns counts and rejection reasons.
+    `out_dir` is locked for the run; `verify` makes the up-to-date check compare sha256 too."""
     map_path, out_dir = Path(map_path), Path(out_dir)
     network_path = Path(network_path) if network_path else None
+    with guarded_output(out_dir, [map_path, *([network_path] if network_path else [])]):
+        return _run(cfg, map_path, network_path, out_dir, overwrite, verify)
+
+
+def _run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, overwrite: bool, verify: bool) -> StageResult:
     m = load_map(map_path, movingai_resolution_m=cfg.movingai_resolution_m)
     inputs = [{"id": f["name"], "sha256": f["sha256"]} for f in m.source["files"]]
     if network_path is not None:
@@ -188,7 +195,7 @@ def run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, *
         inputs.append({"id": network_path.name, "sha256": sha256_file(network_path)})
     digest = inputs_digest(inputs)
     chash = config_hash(cfg)
-    done = existing_output(out_dir, chash, digest, overwrite)
+    done = existing_output(out_dir, chash, digest, overwrite, stage=STAGE, verify=verify)
     if done is not None:
         return StageResult(STAGE, out_dir, True, done["counts"], _summary(done, True), done)
     counts: Counter[str] = Counter()

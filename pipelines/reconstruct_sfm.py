@@ -49,7 +49,7 @@ from socnav_data.video.quality import Failure, QualitySpec, check_model
 from socnav_data.video.scale import ScaleSpec, depth_scale, fit_ground, to_ground_plane, walking_speed_mps, windowed_scale
 from socnav_data.video.stitch import Piece, Segment, StitchSpec, stitch
 
-from ._stage import StageResult, commit_output, config_hash, existing_output, partial_dir
+from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
 
 STAGE = "reconstruct_sfm"
 PICTURE = "_trajectories.png"
@@ -453,10 +453,17 @@ def _unit(args: tuple[str, Config, str, str | None]) -> dict[str, Any]:
 
 
 def run(cfg: Config, inputs: list[Path], out_dir: Path, *, depth_dir: Path | None = None, overwrite: bool = False,
-        workers: int = 1, progress: bool = True) -> StageResult:
+        workers: int = 1, progress: bool = True, verify: bool = False) -> StageResult:
     """Episodes from extract_frames folders (each holding video folders with video.json); `depth_dir`
-    holds metric depth maps for some frames (see `depth_files`)."""
+    holds metric depth maps for some frames (see `depth_files`). `out_dir` is locked for the run;
+    `verify` makes the up-to-date check compare sha256 too."""
     out_dir = Path(out_dir)
+    with guarded_output(out_dir, [*inputs, *([depth_dir] if depth_dir else [])]):
+        return _run(cfg, [Path(p) for p in inputs], out_dir, depth_dir, overwrite, workers, progress, verify)
+
+
+def _run(cfg: Config, inputs: list[Path], out_dir: Path, depth_dir: Path | None, overwrite: bool, workers: int,
+         progress: bool, verify: bool) -> StageResult:
     folders = sorted({p.parent for i in inputs for p in Path(i).rglob("video.json")}, key=str)
     if not folders:
         raise SocnavError(None, None, f"no video.json under {', '.join(map(str, inputs))}", "run socnav extract-frames first")
@@ -472,7 +479,7 @@ def run(cfg: Config, inputs: list[Path], out_dir: Path, *, depth_dir: Path | Non
         inputs_list.append(entry)
     digest = inputs_digest(inputs_list)
     chash = config_hash(cfg)
-    done = existing_output(out_dir, chash, digest, overwrite)
+    done = existing_output(out_dir, chash, digest, overwrite, stage=STAGE, verify=verify)
     if done is not None:
         return StageResult(STAGE, out_dir, True, done["counts"], _summary(done, True), done)
     staging = partial_dir(out_dir)

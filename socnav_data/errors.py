@@ -85,6 +85,21 @@ class OutputExistsError(SocnavError):
     exit_code = 3
 
 
+class OutputLockedError(SocnavError):
+    """Another run holds the lock of the output folder (two runs into one `--out` at once)."""
+
+    code = "output_locked"
+    exit_code = 5
+
+
+class UnsafeOutputError(SocnavError):
+    """The output would replace or mix with user data: it is, holds or lies inside an input, or is a
+    folder that no socnav stage wrote. Never overridden by `overwrite`."""
+
+    code = "unsafe_output"
+    exit_code = 3
+
+
 class ValidationFailed(SocnavError):
     """`validate` found problems; `problems` holds every one of them."""
 

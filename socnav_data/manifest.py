@@ -85,8 +85,12 @@ def read_json_record(
         rec = json.loads(Path(path).read_text())
     except FileNotFoundError as exc:
         raise error(path, None, missing, missing_hint) from exc
+    except UnicodeDecodeError as exc:  # a binary or non-UTF-8 file (JSON is UTF-8 by definition)
+        raise error(path, None, f"not UTF-8 text (byte {exc.start}: {exc.reason}): is this a JSON file?") from exc
     except json.JSONDecodeError as exc:
         raise error(path, None, f"invalid JSON: {exc}") from exc
+    except OSError as exc:
+        raise error(path, None, f"cannot read: {exc}") from exc
     check_record(schema, rec, path)
     return rec
 

@@ -89,13 +89,15 @@ def test_preview_draws_a_png(tmp_path, episodes_dir, capsys):
 
 
 def test_reconstruct_options_are_checked_before_any_work(tmp_path, capsys):
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--scale-from", "metric_depth"]) == 2
+    frames = tmp_path / "frames"  # beside the output: an output inside its input is refused
+    frames.mkdir()
+    assert main(["reconstruct", str(frames), "--out", str(tmp_path / "o"), "--scale-from", "metric_depth"]) == 2
     assert "metric_depth needs depth maps" in capsys.readouterr().err
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", "500,500"]) == 2
+    assert main(["reconstruct", str(frames), "--out", str(tmp_path / "o"), "--intrinsics", "500,500"]) == 2
     assert "fx,fy,cx,cy" in capsys.readouterr().err
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--set", "retries=seed,twice"]) == 2
+    assert main(["reconstruct", str(frames), "--out", str(tmp_path / "o"), "--set", "retries=seed,twice"]) == 2
     assert "'seed' or 'mapper'" in capsys.readouterr().err
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--depth", str(tmp_path / "none")]) in (1, 2)
+    assert main(["reconstruct", str(frames), "--out", str(tmp_path / "o"), "--depth", str(tmp_path / "none")]) in (1, 2)
     assert not (tmp_path / "o").exists()
 
 

@@ -1,0 +1,203 @@
+"""Issue 10, findings 1 and 2: no user data lost to concurrent runs, stale 'up to date' checks or
+`--overwrite`. Each test reproduces the reported failure with real processes and files."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cli.main import main
+from pipelines import build_samples, convert_logs
+from socnav_data.errors import OutputLockedError, UnsafeOutputError
+from socnav_data.logs.presets import presets
+from socnav_data.logs.synthetic_logs import BagSpec, write_bag
+from socnav_data.outputs import OutputLock, lock_path
+from socnav_data.synthetic import WalkSpec
+from socnav_data.validate import validate
+
+SOCNAV = str(Path(sys.executable).parent / "socnav")
+SMALL = build_samples.PRESETS["small"]
+BAG = BagSpec(walk=WalkSpec(duration_s=12.0, pose_rate_hz=20.0, frame_rate_hz=5.0, stop_at_s=4.0, turn_at_s=7.0))
+
+
+def _holder(out: Path) -> subprocess.Popen:
+    """A separate process that takes the output's lock and sleeps (prints 'locked' once it holds it)."""
+    code = ("import sys,time; from socnav_data.outputs import OutputLock\n"
+            f"with OutputLock({str(out)!r}):\n    print('locked', flush=True); time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_a_second_run_into_a_locked_output_is_refused_naming_the_holder(tmp_path, episodes_dir, capsys):
+    out = tmp_path / "ds"
+    holder = _holder(out)
+    try:
+        with pytest.raises(OutputLockedError, match=f"pid {holder.pid} on "):
+            build_samples.run(SMALL, [episodes_dir], out, progress=False)
+        assert main(["build-samples", str(episodes_dir), "--out", str(out), "-q"]) == OutputLockedError.exit_code
+        err = capsys.readouterr().err
+        assert f"pid {holder.pid}" in err and "started" in err and "wait for it to finish" in err
+        assert not out.exists()
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_lock_left_by_a_killed_run_is_recognised_as_stale(tmp_path, episodes_dir, caplog):
+    out = tmp_path / "ds"
+    holder = _holder(out)
+    os.kill(holder.pid, signal.SIGKILL)  # dies holding it: the file stays, the kernel frees the flock
+    holder.wait()
+    assert lock_path(out).is_file()
+    res = build_samples.run(SMALL, [episodes_dir], out, progress=False)
+    assert res.counts["total"] > 0 and "stale lock" in caplog.text
+    assert not lock_path(out).exists()  # released at the end of the run
+
+
+_RUNNER = """import sys
+from cli.main import main
+from pipelines import build_samples  # imported before 'go', so the second run starts at once
+print('ready', flush=True)
+sys.stdin.readline()
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_two_concurrent_runs_never_leave_a_damaged_output(tmp_path, episodes_dir):
+    """The reported race: two build-samples into one --out at once (one winner exited 0 with shards
+    missing, the other died in _merge). The second starts while the first holds the output."""
+    out = tmp_path / "cc"
+    args = ["build-samples", str(episodes_dir), "--out", str(out), "--preset", "small", "-q",
+            "--set", "rows_per_file=10", "--set", "row_group_rows=5"]
+    procs = [subprocess.Popen([sys.executable, "-c", _RUNNER, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    for p in procs:
+        assert p.stdout.readline().strip() == "ready"
+    procs[0].stdin.write("go\n")
+    procs[0].stdin.flush()
+    deadline = time.monotonic() + 60
+    while not lock_path(out).exists() and procs[0].poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    procs[1].stdin.write("go\n")
+    procs[1].stdin.flush()
+    errs = [p.communicate(timeout=300)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, OutputLockedError.exit_code], errs
+    assert "another run is writing this output" in errs[1] and f"pid {procs[0].pid}" in errs[1]
+    assert not any("Traceback" in e for e in errs)
+    report = validate(out, progress=False)
+    assert report.ok and report.files > 2, report.problems[:5]
+    # A rerun says up to date only because every listed file is there.
+    rerun = subprocess.run([SOCNAV, *args], capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0 and "up to date" in rerun.stdout
+
+
+def test_up_to_date_check_looks_at_the_files(tmp_path, episodes_dir, caplog):
+    out = tmp_path / "ds"
+    first = build_samples.run(SMALL, [episodes_dir], out, progress=False)
+    shard = out / first.manifest["files"][0]["path"]
+    original = shard.read_bytes()
+    shard.unlink()  # a shard gone: the rerun rebuilds instead of saying "up to date"
+    again = build_samples.run(SMALL, [episodes_dir], out, progress=False)
+    assert not again.skipped and "missing" in caplog.text
+    assert shard.read_bytes() == original
+    # One byte flipped, same size: only --verify (sha256) sees it.
+    data = bytearray(original)
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    assert build_samples.run(SMALL, [episodes_dir], out, progress=False).skipped
+    rebuilt = build_samples.run(SMALL, [episodes_dir], out, progress=False, verify=True)
+    assert not rebuilt.skipped and shard.read_bytes() == original
+    assert build_samples.run(SMALL, [episodes_dir], out, progress=False, verify=True).skipped
+
+
+def _logs_copy(tmp_path: Path) -> Path:
+    logs = tmp_path / "in" / "logs_copy"
+    logs.mkdir(parents=True)
+    write_bag(logs / "a.bag", BAG)
+    (logs / "thesis.txt").write_text("three years of work\n")
+    return logs
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_overwrite_never_deletes_inputs(tmp_path, episodes_dir, capsys):
+    logs = _logs_copy(tmp_path)
+    before = _tree(tmp_path / "in")
+    # The output is the input folder.
+    assert main(["convert-logs", str(logs), "--out", str(logs), "--overwrite", "-q"]) == UnsafeOutputError.exit_code
+    assert "the output is the input" in capsys.readouterr().err
+    # The output holds the input (a bag two levels down).
+    assert main(["convert-logs", str(logs / "a.bag"), "--out", str(tmp_path / "in"), "--overwrite", "-q"]) == 3
+    assert "holds the input" in capsys.readouterr().err
+    # The output lies inside the input folder.
+    assert main(["convert-logs", str(logs), "--out", str(logs / "episodes"), "-q"]) == 3
+    assert "lies inside the input" in capsys.readouterr().err
+    assert _tree(tmp_path / "in") == before
+    # build-samples over the Episode folder it reads (named through a symlink, too).
+    eps = tmp_path / "eps"
+    shutil.copytree(episodes_dir, eps)
+    (tmp_path / "eps_link").symlink_to(eps)
+    ep_before = _tree(eps)
+    with pytest.raises(UnsafeOutputError, match="is the input"):
+        build_samples.run(SMALL, [eps], tmp_path / "eps_link", overwrite=True, progress=False)
+    with pytest.raises(UnsafeOutputError, match="holds the input"):
+        build_samples.run(SMALL, [eps / "walk_a0"], eps, overwrite=True, progress=False)
+    assert _tree(eps) == ep_before
+
+
+def test_overwrite_replaces_only_what_the_same_stage_wrote(tmp_path, episodes_dir, capsys):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me\n")
+    with pytest.raises(UnsafeOutputError, match="no socnav stage wrote it") as info:
+        build_samples.run(SMALL, [episodes_dir], mine, overwrite=True, progress=False)
+    assert f"rm -r '{mine}'" in str(info.value)
+    assert (mine / "notes.txt").read_text() == "keep me\n"
+    # A folder another stage wrote (Episodes from convert-logs) is not replaced by build-samples.
+    logs = _logs_copy(tmp_path)
+    eps = tmp_path / "real_eps"
+    convert_logs.run(presets()["scand_spot"], [logs / "a.bag"], eps, preset="scand_spot", progress=False)
+    before = _tree(eps)
+    assert main(["build-samples", str(episodes_dir), "--out", str(eps), "--overwrite", "-q"]) == 3
+    assert "written by stage convert_logs, not build_samples" in capsys.readouterr().err
+    assert _tree(eps) == before
+    # A damaged manifest does not make a folder ours either.
+    (eps / "_manifest.json").write_bytes(b"\xff\xfe not json")
+    with pytest.raises(UnsafeOutputError, match="unreadable"):
+        convert_logs.run(presets()["scand_spot"], [logs / "a.bag"], eps, preset="scand_spot", overwrite=True, progress=False)
+    # The same stage's own output is replaced on --overwrite (other config).
+    ds = tmp_path / "ds"
+    build_samples.run(SMALL, [episodes_dir], ds, progress=False)
+    res = build_samples.run(build_samples.PRESETS["default"], [episodes_dir], ds, overwrite=True, progress=False)
+    assert not res.skipped and validate(ds, progress=False).ok
+
+
+def test_demo_never_replaces_a_folder_it_did_not_write(tmp_path):
+    from pipelines import demo
+
+    out = tmp_path / "demo"
+    (out / "episodes").mkdir(parents=True)
+    (out / "episodes" / "mine.txt").write_text("not the demo's\n")
+    with pytest.raises(UnsafeOutputError, match="the demo did not write it"):
+        demo.run(demo.PRESETS["tiny"], out, overwrite=True, progress=False)
+    assert (out / "episodes" / "mine.txt").is_file()
+
+
+def test_lock_is_exclusive_within_one_process_too(tmp_path):
+    out = tmp_path / "x"
+    with OutputLock(out):
+        with pytest.raises(OutputLockedError):
+            with OutputLock(out):
+                pass
+    with OutputLock(out):  # released: taken again
+        pass
