@@ -14,48 +14,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from socnav_data.config import apply_overrides as overrides
 from socnav_data.errors import ConfigError, SocnavError, ValidationFailed
 from socnav_data.logs.presets import PRESET_NAMES
 
 log = logging.getLogger("socnav")
-TRANSIENT_CODES = ("worker_died", "unexpected_error")
-
-
-def _coerce(text: str, current: Any) -> Any:
-    if isinstance(current, bool):
-        if text.lower() in ("1", "true", "yes", "on"):
-            return True
-        if text.lower() in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"not a boolean: {text}")
-    if current is None:
-        return None if text.lower() == "none" else float(text)
-    if isinstance(current, tuple):  # lists are comma-separated: --set image_topics=/a,/b (empty: none)
-        return tuple(s.strip() for s in text.split(",") if s.strip())
-    return type(current)(text)
+TRANSIENT_CODES = ("worker_died",)  # may pass on a retry; unexpected_error is a bug, not bad luck
 
 
 def apply_overrides(cfg: Any, pairs: list[str]) -> Any:
-    """`dataclasses.replace` along dotted paths: `samples.sample_rate_hz=2`."""
-    for pair in pairs:
-        if "=" not in pair:
-            raise ConfigError(None, pair, "expected KEY=VALUE", "e.g. --set samples.sample_rate_hz=2")
-        key, text = pair.split("=", 1)
-        cfg = _replace_path(cfg, key.split("."), text, key)
-    return cfg
-
-
-def _replace_path(obj: Any, path: list[str], text: str, full: str) -> Any:
-    names = {f.name for f in dataclasses.fields(obj)}
-    if path[0] not in names:
-        raise ConfigError(None, full, f"unknown config field; known: {', '.join(sorted(names))}")
-    cur = getattr(obj, path[0])
-    if len(path) > 1:
-        return dataclasses.replace(obj, **{path[0]: _replace_path(cur, path[1:], text, full)})
-    try:
-        return dataclasses.replace(obj, **{path[0]: _coerce(text, cur)})
-    except ValueError as exc:
-        raise ConfigError(None, full, str(exc)) from exc
+    """The config with every `--set KEY=VALUE` applied, checked once as a whole (`socnav_data.config`)."""
+    return overrides(cfg, pairs)[0]
 
 
 def _preset(presets: dict[str, Any], name: str) -> Any:
@@ -81,7 +50,7 @@ def cmd_build_samples(args: argparse.Namespace) -> int:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
     res = build_samples.run(cfg, [Path(p) for p in args.episodes], Path(args.out), overwrite=args.overwrite,
-                            workers=args.workers, progress=not args.quiet)
+                            workers=args.workers, progress=not args.quiet, verify=args.verify)
     _report_skips(res)
     print(res.summary)
     return 0
@@ -96,7 +65,7 @@ def cmd_convert_logs(args: argparse.Namespace) -> int:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
     res = convert_logs.run(cfg, [Path(p) for p in args.inputs], Path(args.out), preset=args.preset,
-                           overwrite=args.overwrite, workers=args.workers, progress=not args.quiet)
+                           overwrite=args.overwrite, workers=args.workers, progress=not args.quiet, verify=args.verify)
     _report_skips(res)
     print(res.summary)
     return 0
@@ -111,6 +80,10 @@ def _report_skips(res: Any) -> None:
     if transient:
         print(f"note: {len(transient)} item(s) failed for reasons that may pass on a retry "
               f"({', '.join(transient[:5])}...): rerun with --overwrite", file=sys.stderr)
+    bugs = [s["item"] for s in skipped if s["code"] == "unexpected_error"]
+    if bugs:
+        print(f"note: {len(bugs)} item(s) hit an internal error ({', '.join(bugs[:5])}): this is a bug in socnav, not "
+              "in your data; the traceback is in the log above, please report it with the input", file=sys.stderr)
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -121,7 +94,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
     res = plan_trajectories.run(cfg, Path(args.map), Path(args.road_network) if args.road_network else None, Path(args.out),
-                                overwrite=args.overwrite)
+                                overwrite=args.overwrite, verify=args.verify)
     print(res.summary)
     return 0
 
@@ -154,7 +127,7 @@ def cmd_extract_frames(args: argparse.Namespace) -> int:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
     res = extract_frames.run(cfg, [Path(p) for p in args.videos], Path(args.out), overwrite=args.overwrite,
-                             workers=args.workers, progress=not args.quiet)
+                             workers=args.workers, progress=not args.quiet, verify=args.verify)
     _report_skips(res)
     print(res.summary)
     return 0
@@ -180,7 +153,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     if cfg.primary == "metric_depth" and not args.depth:
         raise ConfigError(None, "--scale-from", "metric_depth needs depth maps", "pass --depth DIR (<frame stem>.npy per frame)")
     res = reconstruct_sfm.run(cfg, [Path(p) for p in args.frames], Path(args.out), overwrite=args.overwrite,
-                              depth_dir=Path(args.depth) if args.depth else None, workers=args.workers, progress=not args.quiet)
+                              depth_dir=Path(args.depth) if args.depth else None, workers=args.workers, progress=not args.quiet,
+                              verify=args.verify)
     _report_skips(res)
     print(res.summary)
     return 0
@@ -256,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a config field, e.g. samples.sample_rate_hz=2 or splits.seed=3")
     p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
     _common(p)
     p.set_defaults(func=cmd_build_samples)
 
@@ -272,6 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a preset field, e.g. rate_hz=2, image_topics=/cam/compressed, require_images=false")
     p.add_argument("--show-config", action="store_true", help="print the resolved preset and exit")
     p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another preset or inputs")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
     _common(p)
     p.set_defaults(func=cmd_convert_logs)
 
@@ -287,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a field, e.g. max_width=480, chunk_s=45, blur_ratio=0.3")
     p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
     _common(p)
     p.set_defaults(func=cmd_extract_frames)
 
@@ -310,6 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a field, e.g. sfm.max_num_features=3000, quality.max_height_spread=0.06")
     p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
     _common(p)
     p.set_defaults(func=cmd_reconstruct)
 
@@ -327,6 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a config field, e.g. trajectories=500, recovery.lateral_offset_max_m=1.5, seed=3")
     p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
     p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
     _common(p, workers=False)
     p.set_defaults(func=cmd_plan)
 

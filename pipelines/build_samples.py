@@ -17,11 +17,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from socnav_data.config import PositiveInt, raise_problems
 from socnav_data.engine import run_items
 from socnav_data.episode import find_episodes, read_episode
-from socnav_data.errors import ConfigError, EpisodeError, SocnavError
+from socnav_data.errors import EpisodeError, NoSamplesError, SocnavError
 from socnav_data.io.shards import ShardWriter, iter_row_groups, row_group_sizes, write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, tree_digest, write_json_atomic, write_manifest
+from socnav_data.pose_checks import PoseChecks, drop_across_jumps, pose_jump_spans
 from socnav_data.samples import GOAL_POLICIES, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
@@ -38,31 +40,28 @@ class Config:
 
     samples: SampleSpec = field(default_factory=SampleSpec)
     splits: SplitSpec = field(default_factory=SplitSpec)
-    rows_per_file: int = 1000
-    row_group_rows: int = 100
+    poses: PoseChecks = field(default_factory=PoseChecks)
+    rows_per_file: PositiveInt = 1000
+    row_group_rows: PositiveInt = 100
 
     def __post_init__(self) -> None:
         schema = load_schema(SAMPLE_SCHEMA)
-        if self.samples.history + 1 != schema["x-history"] or self.samples.future != schema["x-future"]:
-            raise ConfigError(
-                None, "samples.history/future",
-                f"{SAMPLE_SCHEMA} holds {schema['x-history']} observations and {schema['x-future']} waypoints",
-                "other horizons need a new sample schema version",
-            )
-        if self.rows_per_file < 1 or not 1 <= self.row_group_rows <= self.rows_per_file:
-            raise ConfigError(None, "rows_per_file/row_group_rows", "need 1 <= row_group_rows <= rows_per_file")
-        if not 0 < self.samples.sample_rate_hz <= 1000 or not 0.001 <= self.samples.step_s <= 3600:
-            raise ConfigError(None, "samples.sample_rate_hz/step_s", "need 0 < sample_rate_hz <= 1000 and 1 ms <= step_s <= 1 h")
-        if not 0 <= self.samples.goal_min_m <= self.samples.goal_max_m:
-            raise ConfigError(None, "samples.goal_min_m/goal_max_m", "need 0 <= goal_min_m <= goal_max_m")
-        if not 0 <= self.samples.goal_min_s <= self.samples.goal_max_s:
-            raise ConfigError(None, "samples.goal_min_s/goal_max_s", "need 0 <= goal_min_s <= goal_max_s")
-        if self.samples.goal_policy not in GOAL_POLICIES:
-            raise ConfigError(None, "samples.goal_policy", f"'{self.samples.goal_policy}' is not one of {GOAL_POLICIES}")
-        if self.samples.seed < 0 or self.splits.seed < 0:
-            raise ConfigError(None, "samples.seed/splits.seed", "seeds must be non-negative integers")
-        if not 0 <= self.samples.arrived_share <= 1:
-            raise ConfigError(None, "samples.arrived_share", "must lie in [0, 1]")
+        s = self.samples
+        checks = [
+            (s.history + 1 == schema["x-history"] and s.future == schema["x-future"], "samples.history/future",
+             f"{SAMPLE_SCHEMA} holds {schema['x-history']} observations and {schema['x-future']} waypoints "
+             "(other horizons need a new sample schema version)"),
+            (1 <= self.row_group_rows <= self.rows_per_file, "rows_per_file/row_group_rows",
+             "need 1 <= row_group_rows <= rows_per_file"),
+            (0 < s.sample_rate_hz <= 1000 and 0.001 <= s.step_s <= 3600, "samples.sample_rate_hz/step_s",
+             "need 0 < sample_rate_hz <= 1000 and 1 ms <= step_s <= 1 h"),
+            (0 <= s.goal_min_m <= s.goal_max_m, "samples.goal_min_m/goal_max_m", "need 0 <= goal_min_m <= goal_max_m"),
+            (0 <= s.goal_min_s <= s.goal_max_s, "samples.goal_min_s/goal_max_s", "need 0 <= goal_min_s <= goal_max_s"),
+            (s.goal_policy in GOAL_POLICIES, "samples.goal_policy", f"'{s.goal_policy}' is not one of {GOAL_POLICIES}"),
+            (s.seed >= 0 and self.splits.seed >= 0, "samples.seed/splits.seed", "seeds must be non-negative integers"),
+            (0 <= s.arrived_share <= 1, "samples.arrived_share", "must lie in [0, 1]"),
+        ]
+        raise_problems([(name, why) for ok, name, why in checks if not ok])
 
 
 PRESETS: dict[str, Config] = {
@@ -83,16 +82,18 @@ class _Unit:
     split: str
     spec: SampleSpec
     row_group_rows: int
+    checks: PoseChecks
 
 
 def _build_unit(unit: _Unit) -> dict[str, Any]:
     """Worker: one episode -> one unit Parquet file + its stats JSON (both atomic)."""
     ep = read_episode(Path(unit.episode_dir))
+    jumps = pose_jump_spans(ep, unit.checks)
     stats = BuildStats()
     tags: Counter[str] = Counter()
 
     def rows():
-        for rec in build_samples(ep, unit.spec, unit.split, stats):
+        for rec in drop_across_jumps(build_samples(ep, unit.spec, unit.split, stats), jumps, stats.dropped):
             tags.update(rec["tags"])
             yield rec
 
@@ -200,7 +201,7 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
         if finished is not None:  # finished by an earlier, interrupted run
             infos[e["id"]] = finished
             continue
-        unit = _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows)
+        unit = _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows, cfg.poses)
         todo.append((e["id"], unit))
     dirs = {e["id"]: e["dir"] for e in entries}
     for res in run_items(_build_unit, todo, workers=workers, desc="episodes", progress=progress):
@@ -213,6 +214,9 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
 
     files = _merge(cfg, entries, infos, units_dir, staging)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
+    if manifest["counts"]["total"] == 0:
+        shutil.rmtree(staging, ignore_errors=True)  # an empty dataset is refused, never written
+        raise _no_samples(len(entries), manifest)
     if manifest["stats"]["empty_splits"]:
         log.warning("split(s) %s got no samples (%d recordings); set splits.seed or the shares",
                     ", ".join(manifest["stats"]["empty_splits"]), len(splits))
@@ -222,6 +226,28 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     summary = _summary(manifest)
     log.info(summary)
     return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, len(entries) - len(todo))
+
+
+# What to do about each reason a run can end with no sample (drop reasons of samples.py and skip codes).
+NO_SAMPLE_HINTS = {
+    "episode_without_frames": "the Episodes have no frames (odometry only): convert the logs with an image topic",
+    "short_future": "the Episodes are shorter than the future horizon (samples.future x samples.step_s)",
+    "no_pose_at_anchor": "no pose near the frames: check that poses and frames share one clock (stamp_ns)",
+    "pose_jump": "every sample spans a pose jump: check the poses, or raise poses.max_speed_mps",
+    "zero_motion": "the Episodes never move",
+    "bad_episode": "the Episode folders are malformed: see the skipped items (-v)",
+}
+
+
+def _no_samples(episodes: int, manifest: dict[str, Any]) -> NoSamplesError:
+    """The error of a run that gave no sample, naming its causes by count (drops and skips)."""
+    causes: Counter[str] = Counter(manifest["stats"]["dropped"])
+    causes.update(s["code"] for s in manifest["skipped"])
+    listing = ", ".join(f"{k}={v}" for k, v in causes.most_common()) or "no anchor at all (frames too sparse?)"
+    hints = "; ".join(NO_SAMPLE_HINTS[k] for k, _ in causes.most_common() if k in NO_SAMPLE_HINTS)
+    examples = "; ".join(s["reason"] for s in manifest["skipped"][:2])
+    return NoSamplesError(None, None, f"no samples from {episodes} Episode(s): {listing}"
+                          + (f" ({examples})" if examples else ""), hints or None)
 
 
 def _relative(message: str, episode_dir: Path) -> str:

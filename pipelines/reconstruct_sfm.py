@@ -38,13 +38,14 @@ from typing import Any
 
 import numpy as np
 
+from socnav_data.config import NonNegativeFloat, PositiveFloat
 from socnav_data.engine import run_items
 from socnav_data.episode import Camera, EpisodeMeta, PoseTrack, ScaleCheck, ScaleRecord, TagSpan, write_episode
 from socnav_data.errors import ConfigError, QualityCheckError, ScaleDisagreementError, SocnavError
 from socnav_data.io.colmap import CAMERA_PARAMS, Model, SfmError, SfmOptions
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, tree_digest, write_manifest
 from socnav_data.plots import trajectory_sheet
-from socnav_data.video.backend import Attempt, Reconstructor, get_backend
+from socnav_data.video.backend import BACKENDS, Attempt, Reconstructor, get_backend
 from socnav_data.video.quality import Failure, QualitySpec, check_model
 from socnav_data.video.scale import ScaleSpec, depth_scale, fit_ground, to_ground_plane, walking_speed_mps, windowed_scale
 from socnav_data.video.stitch import Piece, Segment, StitchSpec, stitch
@@ -68,16 +69,19 @@ class Config:
     scale: ScaleSpec = field(default_factory=ScaleSpec)
     quality: QualitySpec = field(default_factory=QualitySpec)
     stitch: StitchSpec = field(default_factory=StitchSpec)
-    backend: str = "colmap"
+    backend: str = "colmap"  # a name given to video.backend.register_backend
     primary: str = "camera_height"  # or metric_depth (needs depth maps; camera_height where a model has none)
     scale_tolerance: float = 0.10  # cross-checking scale estimates must agree within this share
     retries: tuple[str, ...] = ("seed", "mapper")  # after a failed check: another seed, then the other mapper
-    min_model_s: float = 5.0  # sub-models spanning less are dropped (too_short)
-    max_frame_gap_s: float = 1.5  # a longer hole in the frames (not a stop) ends a segment
-    camera_height_rel_sd: float = 0.10  # how far the height prior may be off (1 sigma), for the uncertainty
-    estimated_focal_rel_sd: float = 0.08  # COLMAP's self-calibration on short forward clips: 4.5-8.8 % off
+    min_model_s: NonNegativeFloat = 5.0  # sub-models spanning less are dropped (too_short)
+    max_frame_gap_s: PositiveFloat = 1.5  # a longer hole in the frames (not a stop) ends a segment
+    camera_height_rel_sd: NonNegativeFloat = 0.10  # how far the height prior may be off (1 sigma), for the uncertainty
+    estimated_focal_rel_sd: NonNegativeFloat = 0.08  # COLMAP's self-calibration on short forward clips: 4.5-8.8 % off
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ConfigError(None, "backend", f"{self.backend!r}: known are {', '.join(sorted(BACKENDS))}",
+                              "a reconstructor implements video.backend.Reconstructor and calls register_backend")
         if self.scale.camera_height_m <= 0:
             raise ConfigError(None, "scale.camera_height_m", "must be > 0 metres")
         if self.primary not in SCALE_METHODS:

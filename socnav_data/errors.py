@@ -53,6 +53,11 @@ class ConfigError(SocnavError):
     code = "bad_config"
     exit_code = 2
 
+    def _message(self) -> str:
+        if self.path is None and self.field is not None:  # a field of the stage config, not of a file
+            return f"config [{self.field}]: {self.reason}" + (f" ({self.hint})" if self.hint else "")
+        return super()._message()
+
 
 class SchemaError(SocnavError):
     """A record does not match its JSON Schema."""
@@ -98,6 +103,12 @@ class UnsafeOutputError(SocnavError):
 
     code = "unsafe_output"
     exit_code = 3
+
+
+class NoSamplesError(SocnavError):
+    """A sample-building run produced no sample at all; the message names the causes, by count."""
+
+    code = "no_samples"
 
 
 class ValidationFailed(SocnavError):

@@ -11,6 +11,7 @@ import hashlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from .config import Seed, Share
 from .errors import ConfigError
 
 SPLITS = ("train", "val", "test")
@@ -20,10 +21,10 @@ SPLITS = ("train", "val", "test")
 class SplitSpec:
     """Target shares of recordings per split (they must add up to 1)."""
 
-    train: float = 0.8
-    val: float = 0.1
-    test: float = 0.1
-    seed: int = 0
+    train: Share = 0.8
+    val: Share = 0.1
+    test: Share = 0.1
+    seed: Seed = 0
 
     def __post_init__(self) -> None:
         shares = (self.train, self.val, self.test)

@@ -7,8 +7,10 @@ fails to open), page checksums (a changed byte is located to its column and row 
 (missing, extra, retyped, nullable), row counts, every value against the JSON Schema compiled into
 vectorised Arrow checks (NaN/inf included), rules the schema cannot state (masked slots hold zeros,
 o_t present at the origin, times in order, arrived flag, tags and goal distance consistent, keys under
-their episode), image columns (a present slot holds a JPEG that decodes at the row's size, a masked
-slot is empty), and each row's family/split against its file. Across files: duplicate keys,
+their episode), plausibility against the manifest's config (no step between consecutive present
+slots faster than `poses.max_speed_mps` and longer than `poses.jump_min_m`; goals no farther than
+`samples.goal_max_m`, or later than `samples.goal_max_s`, unless arrived), image columns (a present
+slot holds a JPEG that decodes at the row's size, a masked slot is empty), and each row's family/split against its file. Across files: duplicate keys,
 recordings in two splits, the manifest's file entries, config hash, kind and counts.
 """
 
@@ -34,6 +36,7 @@ from .splits import overlapping_recordings
 from .table_checks import table_checker
 
 IMAGE_MODES = ("decode", "header", "none")
+MAX_REACH_M = 1.0e5  # no waypoint, history position or goal lies 100 km from its robot
 ROW_SCHEMAS = ("sample.point_goal.v1",)
 
 
@@ -82,12 +85,36 @@ class Report:
 
 
 @dataclass(frozen=True)
+class Limits:
+    """Plausibility limits of a dataset's samples, from its manifest's config (defaults without one)."""
+
+    max_speed_mps: float = 5.0
+    jump_min_m: float = 0.3
+    goal_policy: str = "path_distance"
+    goal_max_m: float = 50.0
+    goal_max_s: float = 50.0
+
+    @staticmethod
+    def from_config(config: dict[str, Any] | None) -> Limits:
+        poses, samples = (config or {}).get("poses", {}), (config or {}).get("samples", {})
+        base = Limits()
+        return Limits(
+            max_speed_mps=float(poses.get("max_speed_mps", base.max_speed_mps)),
+            jump_min_m=float(poses.get("jump_min_m", base.jump_min_m)),
+            goal_policy=str(samples.get("goal_policy", base.goal_policy)),
+            goal_max_m=float(samples.get("goal_max_m", base.goal_max_m)),
+            goal_max_s=float(samples.get("goal_max_s", base.goal_max_s)),
+        )
+
+
+@dataclass(frozen=True)
 class _FileTask:
     root: str
     rel: str
     schema_name: str
     expected: dict[str, Any] | None  # the manifest's entry for this file
     images: str
+    limits: Limits = field(default_factory=Limits)
 
 
 def _check_file(task: _FileTask) -> FileReport:
@@ -229,6 +256,52 @@ def _semantic_problems(table: pa.Table, keys: list) -> list[tuple[int, str, str]
     return out
 
 
+def _plausibility_problems(table: pa.Table, lim: Limits) -> list[tuple[int, str, str]]:
+    """Rows whose motion or goal no agent of the dataset's config could produce: a position beyond
+    `MAX_REACH_M`, a step between two consecutive present slots (history then waypoints) that is a
+    pose jump, a goal beyond the configured range. (Bounds here, not in the v1 schema: tightening a
+    schema's constraint needs a new version, schemas/README.md.)"""
+    names = {n for n in table.column_names if table.column(n).null_count == 0}
+    out: list[tuple[int, str, str]] = []
+
+    def col(name: str) -> np.ndarray:
+        return column_numpy(table.column(name))
+
+    for name in ("history_xy_m", "future_xy_m", "goal_xy_m", "goal_path_m"):
+        if name in names:
+            vals = np.abs(col(name).astype(np.float64)).reshape(table.num_rows, -1)
+            for row in np.flatnonzero(np.any(np.isfinite(vals) & (vals > MAX_REACH_M), axis=1)):
+                out.append((int(row), name, f"{vals[row].max():.3g} m from the robot: beyond {MAX_REACH_M:g} m "
+                            "(a unit or frame error)"))
+    chain = {"history_xy_m", "history_stamp_ns", "history_mask", "future_xy_m", "future_stamp_ns", "future_mask"}
+    if chain <= names:
+        xy = np.concatenate([col("history_xy_m"), col("future_xy_m")], axis=1).astype(np.float64)
+        t_ns = np.concatenate([col("history_stamp_ns"), col("future_stamp_ns")], axis=1)
+        mask = np.concatenate([col("history_mask"), col("future_mask")], axis=1).astype(bool)
+        with np.errstate(over="ignore", invalid="ignore"):
+            step = np.hypot(*np.moveaxis(np.diff(xy, axis=1), -1, 0))
+        dt_s = np.diff(t_ns, axis=1) / 1e9
+        # Non-finite values are reported by the schema checks, once.
+        jump = mask[:, 1:] & mask[:, :-1] & np.isfinite(step) & (step > lim.jump_min_m) & (step > lim.max_speed_mps * dt_s)
+        n_hist = col("history_mask").shape[1]
+        for row, k in zip(*np.nonzero(jump), strict=True):
+            fld = "history_xy_m" if k + 1 < n_hist else "future_xy_m"
+            out.append((int(row), fld, f"step {k}->{k + 1} of the history+future chain covers {step[row, k]:.3g} m in "
+                        f"{dt_s[row, k]:.3g} s: faster than poses.max_speed_mps={lim.max_speed_mps} (a pose jump)"))
+    if {"goal_arrived", "goal_path_m", "goal_stamp_ns", "anchor_stamp_ns"} <= names:
+        open_goal = ~col("goal_arrived").astype(bool)
+        if lim.goal_policy == "time_ahead":
+            ahead_s = (col("goal_stamp_ns") - col("anchor_stamp_ns")) / 1e9
+            for row in np.flatnonzero(open_goal & (ahead_s > lim.goal_max_s + 1e-6)):
+                out.append((int(row), "goal_stamp_ns", f"goal {ahead_s[row]:.3g} s ahead: beyond samples.goal_max_s="
+                            f"{lim.goal_max_s}"))
+        else:
+            path = col("goal_path_m")
+            for row in np.flatnonzero(open_goal & np.isfinite(path) & (path > lim.goal_max_m * (1 + 1e-6) + 1e-6)):
+                out.append((int(row), "goal_path_m", f"{path[row]:.6g} m: beyond samples.goal_max_m={lim.goal_max_m}"))
+    return out
+
+
 def _count(table: pa.Table, column: str) -> Counter:
     col = table.column(column).combine_chunks()
     if pa.types.is_list(col.type):
@@ -250,7 +323,7 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
     for v in checker(table):
         for row in v.rows:
             add(Problem(rel, keys[int(row)], v.field, v.message))
-    for row, fld, msg in _semantic_problems(table, keys):
+    for row, fld, msg in _semantic_problems(table, keys) + _plausibility_problems(table, task.limits):
         add(Problem(rel, keys[row], fld, msg))
     for column, expected in (("family", file_family), ("split", file_split)):
         if expected is None or column not in names:
@@ -365,7 +438,8 @@ def validate(
             problems.append(Problem(rel, None, None, "listed in the manifest but missing on disk"))
         for rel in sorted(set(rels) - set(expected)):
             problems.append(Problem(rel, None, None, "on disk but not in the manifest"))
-    tasks = [(rel, _FileTask(str(root), rel, schema_name, expected.get(rel), images)) for rel in rels]
+    limits = Limits.from_config(manifest["config"] if manifest is not None else None)
+    tasks = [(rel, _FileTask(str(root), rel, schema_name, expected.get(rel), images, limits)) for rel in rels]
     reports: list[FileReport] = []
     for res in run_items(_check_file, tasks, workers=workers, desc="shards", progress=progress):
         if res.ok:

@@ -98,7 +98,7 @@ def test_resume_reuses_finished_units_and_ignores_debris(tmp_path, episodes_dir)
     units = staging / "_units" / chash[:16]
     e = entries[0]
     unit = build_samples._Unit(str(e["dir"]), str(units / f"{e['id']}-{e['sha256'][:16]}.parquet"), "train",
-                               CFG.samples, CFG.row_group_rows)
+                               CFG.samples, CFG.row_group_rows, CFG.poses)
     build_samples._build_unit(unit)
     # A unit whose stats say done but whose file is damaged (a crash before the data reached disk).
     e2 = entries[2]

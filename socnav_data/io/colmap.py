@@ -21,9 +21,11 @@ import logging
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
+from ..config import NonNegativeInt, PositiveFloat, PositiveInt, Seed
 from ..errors import ConfigError, SocnavError
 
 log = logging.getLogger(__name__)
@@ -41,22 +43,23 @@ CAMERA_PARAMS = {"PINHOLE": ("fx", "fy", "cx", "cy"), "SIMPLE_PINHOLE": ("f", "c
 
 @dataclass(frozen=True)
 class SfmOptions:
-    max_image_size: int = 640
-    max_num_features: int = 2000
+    max_image_size: PositiveInt = 640
+    max_num_features: PositiveInt = 2000
     first_octave: int = 0
-    sequential_overlap: int = 10
+    sequential_overlap: PositiveInt = 10
     quadratic_overlap: bool = False
     loop_detection: bool = False  # loop closure in sequential matching: needs a COLMAP vocabulary-tree file
     vocab_tree_path: str | None = None
-    init_max_forward_motion: float = 1.0
-    init_min_tri_angle_deg: float = 4.0
-    min_model_size: int = 10  # sub-models with fewer registered frames are not returned
-    num_threads: int = 2  # feature extraction (per image: the same result for any count)
-    mapper_threads: int = 1  # incremental mapping: 1 keeps bundle adjustment's sums in one order (same bytes)
-    seed: int = 0
-    mapper: str = "incremental"  # or "global" (GLOMAP): slower and less reliable here, kept as a retry
+    init_max_forward_motion: PositiveFloat = 1.0
+    init_min_tri_angle_deg: PositiveFloat = 4.0
+    min_model_size: NonNegativeInt = 10  # sub-models with fewer registered frames are not returned
+    num_threads: PositiveInt = 2  # feature extraction (per image: the same result for any count)
+    mapper_threads: PositiveInt = 1  # incremental mapping: 1 keeps bundle adjustment's sums in one order (same bytes)
+    seed: Seed = 0
+    mapper: Literal["incremental", "global"] = "incremental"  # global (GLOMAP): slower and less reliable here, a retry
     camera: tuple[float, ...] | None = None  # the camera's parameters when known (held fixed); else estimated
-    camera_model: str = "PINHOLE"  # of `camera`: PINHOLE fx,fy,cx,cy; SIMPLE_RADIAL f,cx,cy,k (an earlier estimate)
+    # of `camera`: PINHOLE fx,fy,cx,cy; SIMPLE_RADIAL f,cx,cy,k (an earlier estimate)
+    camera_model: Literal["PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL"] = "PINHOLE"
 
     def __post_init__(self) -> None:
         if self.mapper not in ("incremental", "global"):

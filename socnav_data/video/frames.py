@@ -12,9 +12,12 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+from annotated_types import Interval
 
+from ..config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt
 from ..errors import ConfigError
 from ..geometry import NS_PER_S
 from ..io.video import (
@@ -37,18 +40,18 @@ CUT_PX = 160  # width of the copy scene cuts are detected on, at every decoded f
 class FrameSpec:
     """extract_frames parameters."""
 
-    fps: float = 3.0  # frames sampled per second of video (the nearest frame to each tick)
-    max_width: int = 640  # decode at most this wide (SIFT at <= 640 px is as accurate and far cheaper)
-    min_sharpness: float = 1.0  # textureless (a covered lens, a blank wall): Laplacian variance below this
-    blur_ratio: float = 0.35  # blurred: sharpness below this share of the median of recent frames
-    blur_window: int = 5  # ~1.7 s at 3 fps: long enough to see a sudden blur, short enough to follow the scene
-    duplicate_mad: float = 1.5  # near-duplicate: mean abs grey difference to the last kept frame below this
+    fps: PositiveFloat = 3.0  # frames sampled per second of video (the nearest frame to each tick)
+    max_width: NonNegativeInt = 640  # decode at most this wide (SIFT at <= 640 px is as accurate and far cheaper)
+    min_sharpness: NonNegativeFloat = 1.0  # textureless (a covered lens, a blank wall): Laplacian variance below this
+    blur_ratio: NonNegativeFloat = 0.35  # blurred: sharpness below this share of the median of recent frames
+    blur_window: PositiveInt = 5  # ~1.7 s at 3 fps: long enough to see a sudden blur, short enough to follow the scene
+    duplicate_mad: NonNegativeFloat = 1.5  # near-duplicate: mean abs grey difference to the last kept frame below this
     cut_similarity: float = 0.5  # scene cut: colour-histogram correlation with the previous frame below this ...
-    cut_difference: float = 30.0  # ... and mean grey difference after the best shift above this (a turn: ~11)
-    chunk_s: float = 60.0  # SfM chunk length ...
-    overlap_s: float = 9.0  # ... and overlap between consecutive chunks
-    boundary_search_s: float = 5.0  # a chunk start may move this far to put the overlap on a straight stretch
-    jpeg_quality: int = 95
+    cut_difference: NonNegativeFloat = 30.0  # ... and mean grey difference after the best shift above this (a turn: ~11)
+    chunk_s: PositiveFloat = 60.0  # SfM chunk length ...
+    overlap_s: NonNegativeFloat = 9.0  # ... and overlap between consecutive chunks
+    boundary_search_s: NonNegativeFloat = 5.0  # a chunk start may move this far to put the overlap on a straight stretch
+    jpeg_quality: Annotated[int, Interval(ge=1, le=100)] = 95
 
     def __post_init__(self) -> None:
         if not 0 < self.fps <= 120:

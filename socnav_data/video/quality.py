@@ -19,15 +19,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import NonNegativeFloat, PositiveFloat, PositiveInt
+
 
 @dataclass(frozen=True)
 class QualitySpec:
-    max_height_spread: float = 0.09
-    max_step_speed_mps: float = 3.5  # faster than a brisk walker between two frames: a jump
-    collapse_frames: int = 5  # this many consecutive kept frames ...
-    collapse_m: float = 0.05  # ... moving less than this in all ...
-    collapse_rad: float = 0.09  # ... and turning less than this (5 degrees): collapsed
-    max_window_scale_spread: float = 0.10
+    max_height_spread: PositiveFloat = 0.09
+    max_step_speed_mps: PositiveFloat = 3.5  # faster than a brisk walker between two frames: a jump
+    collapse_frames: PositiveInt = 5  # this many consecutive kept frames ...
+    collapse_m: NonNegativeFloat = 0.05  # ... moving less than this in all ...
+    collapse_rad: NonNegativeFloat = 0.09  # ... and turning less than this (5 degrees): collapsed
+    max_window_scale_spread: PositiveFloat = 0.10
 
 
 @dataclass(frozen=True)

@@ -17,25 +17,30 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import NonNegativeFloat, PositiveFloat, PositiveInt, Seed, Share, raise_problems
 from ..io.colmap import Model
 
 
 @dataclass(frozen=True)
 class ScaleSpec:
-    camera_height_m: float = 1.5  # prior: handheld or head-mounted walking video
-    lower_band: float = 0.55  # ground points: seen below this fraction of the image height
-    window_frames: int = 3  # local planes from the points of frames k - w .. k + w
-    min_points: int = 20
-    ransac_iters: int = 200
-    ransac_threshold: float = 0.03  # of the local camera height
-    min_frames_with_plane: int = 10
-    walking_speed_mps: tuple[float, float] = (0.5, 2.5)
-    window_s: float = 5.0  # windowed scale: heights of the frames within +- window_s / 2
-    min_window_frames: int = 5
+    camera_height_m: PositiveFloat = 1.5  # prior: handheld or head-mounted walking video
+    lower_band: Share = 0.55  # ground points: seen below this fraction of the image height
+    window_frames: PositiveInt = 3  # local planes from the points of frames k - w .. k + w
+    min_points: PositiveInt = 20
+    ransac_iters: PositiveInt = 200
+    ransac_threshold: PositiveFloat = 0.03  # of the local camera height
+    min_frames_with_plane: PositiveInt = 10
+    walking_speed_mps: tuple[PositiveFloat, PositiveFloat] = (0.5, 2.5)  # (slowest, fastest) plausible
+    window_s: PositiveFloat = 5.0  # windowed scale: heights of the frames within +- window_s / 2
+    min_window_frames: PositiveInt = 5
     windowed: bool = True  # integrate positions with the windowed scale where it drifts (else one scale per model)
-    drift_min_range: float = 0.04  # ... i.e. where it varies by more than this (max / min - 1; below: local bias)
-    min_depth_points: int = 30
-    seed: int = 0
+    drift_min_range: NonNegativeFloat = 0.04  # ... i.e. where it varies by more than this (max / min - 1; below: local bias)
+    min_depth_points: PositiveInt = 30
+    seed: Seed = 0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.walking_speed_mps
+        raise_problems([("scale.walking_speed_mps", f"({lo}, {hi}): need slowest < fastest")] if not lo < hi else [])
 
 
 @dataclass(frozen=True)

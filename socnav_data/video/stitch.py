@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import NonNegativeFloat, PositiveFloat, PositiveInt
 from ..geometry import align_2d, wrap_angle
 
 
@@ -34,10 +35,10 @@ class Piece:
 
 @dataclass(frozen=True)
 class StitchSpec:
-    edge_s: float = 1.0
-    min_shared: int = 6
-    max_rmse_m: float = 0.25
-    max_relative_scale: float = 0.10
+    edge_s: NonNegativeFloat = 1.0
+    min_shared: PositiveInt = 6
+    max_rmse_m: PositiveFloat = 0.25
+    max_relative_scale: PositiveFloat = 0.10
 
 
 @dataclass
