@@ -27,8 +27,8 @@ from socnav_data.errors import ConfigError, MapError
 from socnav_data.io.shards import write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, write_manifest
 from socnav_data.sim.grid_astar import GridPlanner
-from socnav_data.sim.maps import OccupancyMap, load_map
-from socnav_data.sim.network import check_network, load_network, network_from_map
+from socnav_data.sim.maps import MapLimits, OccupancyMap, load_map
+from socnav_data.sim.network import Extent, check_network, load_network, network_from_map
 from socnav_data.sim.plot import plan_picture
 from socnav_data.sim.trajectories import (
     EdgeTable,
@@ -45,6 +45,7 @@ from ._stage import StageResult, commit_output, config_hash, existing_output, gu
 STAGE = "plan_trajectories"
 SCHEMA = "trajectory.v1"
 OFFENDING = ("drop", "keep", "fail")
+PICTURE_MAX_POINTS = 4_000  # points kept to draw one trajectory: the picture never holds whole long paths
 log = logging.getLogger(__name__)
 
 
@@ -65,6 +66,14 @@ class Config:
     grid_clearance_ref_m: float = 1.0
     movingai_resolution_m: float = 1.0  # MovingAI maps have no scale: metres per cell
     row_group_rows: int = 50
+    # Sanity bounds (a typo'd resolution turns a building into a continent: 4 GB of trajectories).
+    # Rooms and buildings are 1-10 cm a cell, city maps 0.1-2 m and a few km a side: raise these for
+    # a map that really is larger.
+    min_resolution_m: float = 0.001  # metres per cell, inclusive
+    max_resolution_m: float = 10.0
+    max_map_extent_m: float = 20_000.0  # longest side of a map
+    max_map_cells: int = 100_000_000  # ~40 bytes a cell at the peak of loading and network extraction
+    network_max_outside_m: float = 1_000.0  # a road network coordinate farther off the map is refused
 
     def __post_init__(self) -> None:
         if self.trajectories < 1 or self.recoveries < 0:
@@ -78,6 +87,16 @@ class Config:
         if self.movingai_resolution_m <= 0 or self.grid_clearance_ref_m <= 0 or self.grid_clearance_weight < 0:
             raise ConfigError(None, "movingai_resolution_m/grid_clearance_ref_m/grid_clearance_weight",
                               "need movingai_resolution_m > 0, grid_clearance_ref_m > 0, grid_clearance_weight >= 0")
+        if not 0 < self.min_resolution_m <= self.max_resolution_m < float("inf"):
+            raise ConfigError(None, "min_resolution_m/max_resolution_m", "need 0 < min_resolution_m <= max_resolution_m")
+        if not (0 < self.max_map_extent_m < float("inf") and self.max_map_cells >= 1
+                and 0 <= self.network_max_outside_m < float("inf")):
+            raise ConfigError(None, "max_map_extent_m/max_map_cells/network_max_outside_m",
+                              "need max_map_extent_m > 0, max_map_cells >= 1, 0 <= network_max_outside_m (finite)")
+
+    @property
+    def map_limits(self) -> MapLimits:
+        return MapLimits(self.min_resolution_m, self.max_resolution_m, self.max_map_extent_m, self.max_map_cells)
 
 
 PRESETS: dict[str, Config] = {
@@ -93,7 +112,7 @@ def _network(cfg: Config, m: OccupancyMap, network_path: Path | None, counts: Co
         g = network_from_map(m, cfg.network_min_clearance_m + m.resolution_m, cfg.prune_spur_m)
         info: dict[str, Any] = {"source": "extracted_from_free_space", "prune_spur_m": cfg.prune_spur_m}
     else:
-        g = load_network(network_path)
+        g = load_network(network_path, Extent.around(m, cfg.network_max_outside_m))
         info = {"source": network_path.name, "sha256": sha256_file(network_path)}
     problems = check_network(g, m, cfg.network_min_clearance_m)
     info["offending_edges"] = [{"edge": [int(a), int(b)], "reason": p.reason, "worst_clearance_m": round(p.worst_clearance_m, 3),
@@ -187,7 +206,7 @@ def run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, *
 
 
 def _run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, overwrite: bool, verify: bool) -> StageResult:
-    m = load_map(map_path, movingai_resolution_m=cfg.movingai_resolution_m)
+    m = load_map(map_path, movingai_resolution_m=cfg.movingai_resolution_m, limits=cfg.map_limits)
     inputs = [{"id": f["name"], "sha256": f["sha256"]} for f in m.source["files"]]
     if network_path is not None:
         if not network_path.is_file():
@@ -214,7 +233,8 @@ def _run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, 
 
     def rows():
         for kind, i, k, t in iter_plan(cfg, m, g, counts):
-            drawn[kind].append(np.vstack([t.xy_m[::thin], t.xy_m[-1:]]))
+            every = max(thin, -(-len(t.xy_m) // PICTURE_MAX_POINTS))
+            drawn[kind].append(np.vstack([t.xy_m[::every], t.xy_m[-1:]]))
             if kind == "standard":
                 yield _row(cfg, m, f"{m.map_id}/s{i:06d}", "standard", "", t, cfg.standard.step_m)
             else:

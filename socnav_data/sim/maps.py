@@ -8,11 +8,18 @@ Frames: cells are (row, col) with row 0 at the TOP of the image; the world frame
 `clearance_m` is the distance transform: each traversable cell's Euclidean distance to the nearest
 non-traversable cell (the map's outside counts as non-traversable), in metres. The SAFE-GRPO social
 reward and DCR read it, the planners use it for clearance costs and checks.
+
+Loaders refuse maps outside `MapLimits` (cell size, side length, cell count) before any large array
+is made: a typo'd `resolution` otherwise turns a building into a continent, whose trajectories (5 cm
+apart) fill the disk. Text inputs (YAML, legends) must be UTF-8; anything else is a `MapError` naming
+the byte offset.
 """
 
 from __future__ import annotations
 
+import math
 import re
+import reprlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +39,76 @@ NOT_TRAVERSABLE = ("vehicle_lane", "road", "car_lane", "bike_lane", "bus_lane", 
                    "flower_bed", "water", "building", "obstacle", "wall", "vegetation", "unknown")
 MOVINGAI_FREE = ".GS"
 MOVINGAI_BLOCKED = "@OTW"
+MAX_ORIGIN_M = 1e8  # |origin| beyond any Earth-scale frame (UTM northings stay below 1e7 m)
+_SHOW = reprlib.Repr()
+_SHOW.maxlevel, _SHOW.maxlist, _SHOW.maxtuple, _SHOW.maxdict, _SHOW.maxstring, _SHOW.maxother = 2, 4, 4, 4, 40, 40
+
+
+def show(value: Any) -> str:
+    """A short repr for error messages: a YAML alias bomb must not be expanded to be printed."""
+    return _SHOW.repr(value)
+
+
+@dataclass(frozen=True)
+class MapLimits:
+    """Sanity bounds on a loaded map; each can be raised for a map that really is that size.
+
+    Defaults fit the paper's scenes (rooms and buildings at 1-10 cm, city blocks to a few km at
+    0.1-2 m): cells of 1 mm to 10 m, at most 20 km a side, at most 10^8 cells (loading, the distance
+    transform and the network extraction need about 40 bytes a cell at their peak: ~4 GB).
+    """
+
+    min_resolution_m: float = 0.001
+    max_resolution_m: float = 10.0
+    max_extent_m: float = 20_000.0
+    max_cells: int = 100_000_000
+
+    def check_resolution(self, path: Path | None, key: str, res: float) -> None:
+        if not (math.isfinite(res) and self.min_resolution_m <= res <= self.max_resolution_m):
+            raise MapError(path, key, f"{res:g} m per cell is outside the accepted range "
+                           f"[{self.min_resolution_m:g}, {self.max_resolution_m:g}] m",
+                           "the value is metres per pixel; if the map really has such cells, widen the range "
+                           "with socnav plan --set min_resolution_m=... or --set max_resolution_m=...")
+
+    def check_cells(self, path: Path | None, h: int, w: int) -> None:
+        if h * w > self.max_cells:
+            raise MapError(path, "size", f"{w}x{h} = {h * w:,} cells, more than the {self.max_cells:,} accepted",
+                           "crop or downsample the map, or raise the limit with socnav plan --set max_map_cells=...")
+
+    def check_extent(self, path: Path | None, key: str, h: int, w: int, res: float) -> None:
+        self.check_cells(path, h, w)
+        if max(h, w) * res > self.max_extent_m:
+            raise MapError(path, key, f"{w}x{h} cells at {res:g} m make a map of {w * res:,.0f} m x {h * res:,.0f} m, "
+                           f"larger than the {self.max_extent_m:,.0f} m a side accepted",
+                           "check the resolution, in metres per pixel; if the map really is that large, raise the "
+                           "limit with socnav plan --set max_map_extent_m=...")
+
+
+DEFAULT_LIMITS = MapLimits()
+
+
+def read_utf8(path: Path, expected: str) -> str:
+    """The text of a file that must be UTF-8 (a BOM is dropped), or `MapError` naming the first bad byte.
+
+    `expected` says what the file should be, for the message ("a map_server YAML", ...).
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as exc:
+        raise MapError(path, None, "file missing") from exc
+    except OSError as exc:
+        raise MapError(path, None, f"cannot read: {exc.strerror or exc}") from exc
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise MapError(path, None, f"a binary file (NUL byte at byte offset {nul}), not text",
+                       f"expected {expected}, as UTF-8 text")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise MapError(path, None, f"not UTF-8 text: byte 0x{data[exc.start]:02x} at byte offset {exc.start} "
+                       f"(line {line}) is not valid UTF-8", f"expected {expected}: save it as UTF-8") from exc
 
 
 @dataclass(frozen=True)
@@ -63,6 +140,13 @@ class OccupancyMap:
     @property
     def area_m2(self) -> float:
         return float(self.traversable.size * self.resolution_m**2)
+
+    def world_bounds_m(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) world metres of the map's four corners (its axis-aligned box)."""
+        h, w = self.traversable.shape
+        corners = self.cell_to_world(np.array([[-0.5, -0.5], [-0.5, w - 0.5], [h - 0.5, -0.5], [h - 0.5, w - 0.5]]))
+        (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+        return float(x0), float(y0), float(x1), float(y1)
 
     def cell_to_world(self, rc: np.ndarray) -> np.ndarray:
         """[N, 2] (row, col), fractional allowed (integers are cell centres) -> [N, 2] world (x, y) metres."""
@@ -125,8 +209,10 @@ def _files(*paths: Path) -> list[dict[str, Any]]:
 
 
 # -- images -------------------------------------------------------------------------------------------
-def read_pgm(path: Path, scale: bool = True) -> np.ndarray:
-    """A binary (P5) or ASCII (P2) PGM, comments allowed anywhere in the header -> [H, W] uint8/uint16."""
+def read_pgm(path: Path, scale: bool = True, max_cells: int | None = None) -> np.ndarray:
+    """A binary (P5) or ASCII (P2) PGM, comments allowed anywhere in the header -> [H, W] uint8/uint16.
+
+    `max_cells` refuses a larger image from its header, before its pixels are decoded."""
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -157,6 +243,8 @@ def read_pgm(path: Path, scale: bool = True) -> np.ndarray:
         raise MapError(path, "header", f"width/height/maxval not integers: {got}") from exc
     if w <= 0 or h <= 0 or not 0 < maxval < 65536:
         raise MapError(path, "header", f"size {w}x{h}, maxval {maxval}: need positive sizes and 0 < maxval < 65536")
+    if max_cells is not None:
+        MapLimits(max_cells=max_cells).check_cells(path, h, w)
     if magic == b"P2":
         values = data[pos:].split()
         if len(values) < w * h:
@@ -182,19 +270,33 @@ def read_pgm(path: Path, scale: bool = True) -> np.ndarray:
     return img.astype(np.uint8 if full == 255 else np.uint16)
 
 
-def read_image(path: Path, scale: bool = True) -> np.ndarray:
+def _png_size(path: Path) -> tuple[int, int] | None:
+    """(height, width) from a PNG's IHDR chunk, None for anything that is not a PNG."""
+    with open(path, "rb") as f:
+        head = f.read(24)
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+
+
+def read_image(path: Path, scale: bool = True, max_cells: int | None = None) -> np.ndarray:
     """PGM by our own reader (header comments, P2/P5; `scale` maps maxval to white); PNG and others via
-    OpenCV, channels kept."""
+    OpenCV, channels kept. `max_cells` refuses larger images (PGM and PNG from their headers)."""
     path = Path(path)
     if not path.is_file():
         raise MapError(path, None, "image file missing")
     if path.suffix.lower() == ".pgm":
-        return read_pgm(path, scale)
+        return read_pgm(path, scale, max_cells)
     import cv2
 
+    size = _png_size(path) if max_cells is not None else None
+    if size is not None:  # a few KB of PNG can inflate to gigabytes: refuse before decoding
+        MapLimits(max_cells=max_cells).check_cells(path, *size)
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise MapError(path, None, "not an image OpenCV can read")
+    if max_cells is not None:
+        MapLimits(max_cells=max_cells).check_cells(path, img.shape[0], img.shape[1])
     if img.ndim == 3:  # OpenCV gives BGR(A): make it RGB(A)
         img = img[:, :, [2, 1, 0, 3][: img.shape[2]]]
     return img
@@ -202,15 +304,16 @@ def read_image(path: Path, scale: bool = True) -> np.ndarray:
 
 # -- ROS map_server -----------------------------------------------------------------------------------
 def _yaml(path: Path) -> dict[str, Any]:
+    text = read_utf8(path, "a map_server YAML or semantic legend with keys image, resolution, origin")
     try:
-        rec = yaml.safe_load(Path(path).read_text())
-    except FileNotFoundError as exc:
-        raise MapError(path, None, "file missing") from exc
+        rec = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise MapError(path, None, f"invalid YAML{where}: {what}") from exc
+    except RecursionError as exc:
+        raise MapError(path, None, "invalid YAML: nested too deeply") from exc
     if not isinstance(rec, dict):
         raise MapError(path, None, "expected a mapping of keys (image, resolution, origin, ...)")
     return rec
@@ -223,22 +326,34 @@ def _number(path: Path, rec: dict[str, Any], key: str, default: float | None = N
         return default
     v = rec[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise MapError(path, key, f"'{v}' is not a number")
-    return float(v)
+        raise MapError(path, key, f"{show(v)} is not a number")
+    try:
+        return float(v)
+    except OverflowError as exc:  # a YAML integer with hundreds of digits
+        raise MapError(path, key, f"{show(v)} is too large for a number") from exc
 
 
-def _positive(path: Path, rec: dict[str, Any], key: str) -> float:
+def _positive(path: Path, rec: dict[str, Any], key: str, limits: MapLimits) -> float:
     v = _number(path, rec, key)
     if not v > 0:
         raise MapError(path, key, f"{v} is not a positive cell size in metres")
+    limits.check_resolution(path, key, v)
     return v
 
 
 def _origin(path: Path, rec: dict[str, Any]) -> tuple[float, float, float]:
     o = rec.get("origin", [0.0, 0.0, 0.0])
-    if not isinstance(o, (list, tuple)) or len(o) not in (2, 3) or not all(isinstance(v, (int, float)) for v in o):
-        raise MapError(path, "origin", f"'{o}' is not [x, y, yaw]")
-    return float(o[0]), float(o[1]), float(o[2]) if len(o) == 3 else 0.0
+    if not isinstance(o, (list, tuple)) or len(o) not in (2, 3) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in o):
+        raise MapError(path, "origin", f"{show(o)} is not [x, y, yaw]")
+    try:
+        x, y, yaw = float(o[0]), float(o[1]), float(o[2]) if len(o) == 3 else 0.0
+    except OverflowError as exc:
+        raise MapError(path, "origin", f"{show(o)}: a value is too large for a number") from exc
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)) or max(abs(x), abs(y)) > MAX_ORIGIN_M:
+        raise MapError(path, "origin", f"{show(o)} is not a finite position within {MAX_ORIGIN_M:g} m of zero "
+                       "and a finite yaw", "origin is [x_m, y_m, yaw_rad] of the image's bottom-left corner")
+    return x, y, yaw
 
 
 def ros_occupancy(img: np.ndarray, mode: str, negate: bool, occupied_thresh: float, free_thresh: float) -> np.ndarray:
@@ -266,14 +381,16 @@ def ros_occupancy(img: np.ndarray, mode: str, negate: bool, occupied_thresh: flo
     return occ
 
 
-def load_ros_map(yaml_path: Path, map_id: str | None = None) -> OccupancyMap:
-    """A ROS map_server map (YAML + PGM/PNG); traversable = free cells (unknown cells are not)."""
+def load_ros_map(yaml_path: Path, map_id: str | None = None, limits: MapLimits = DEFAULT_LIMITS) -> OccupancyMap:
+    """A ROS map_server map (YAML + PGM/PNG); traversable = free cells (unknown cells are not).
+
+    Raises `MapError` for a malformed file and for a map outside `limits` (checked before decoding)."""
     yaml_path = Path(yaml_path)
     rec = _yaml(yaml_path)
     if "image" not in rec or not isinstance(rec["image"], str):
         raise MapError(yaml_path, "image", "required key missing (the occupancy image's file name)")
     image = (yaml_path.parent / rec["image"]).resolve()
-    res = _positive(yaml_path, rec, "resolution")
+    res = _positive(yaml_path, rec, "resolution", limits)
     occ_t = _number(yaml_path, rec, "occupied_thresh", 0.65)
     free_t = _number(yaml_path, rec, "free_thresh", 0.196)
     if not 0 <= free_t < occ_t <= 1:
@@ -281,12 +398,14 @@ def load_ros_map(yaml_path: Path, map_id: str | None = None) -> OccupancyMap:
                        f"need 0 <= free_thresh ({free_t}) < occupied_thresh ({occ_t}) <= 1")
     negate = rec.get("negate", 0)
     if negate not in (0, 1, True, False):
-        raise MapError(yaml_path, "negate", f"'{negate}' is not 0 or 1")
+        shown = f"'{negate}'" if isinstance(negate, (int, float, str)) else show(negate)
+        raise MapError(yaml_path, "negate", f"{shown[:60]} is not 0 or 1")
     mode = rec.get("mode", "trinary")
     if mode not in ROS_MODES:
-        raise MapError(yaml_path, "mode", f"'{mode}' is not one of {ROS_MODES}")
+        raise MapError(yaml_path, "mode", f"{show(mode)} is not one of {ROS_MODES}")
     ox, oy, oyaw = _origin(yaml_path, rec)
-    img = read_image(image)
+    img = read_image(image, max_cells=limits.max_cells)
+    limits.check_extent(yaml_path, "resolution", img.shape[0], img.shape[1], res)
     occ = ros_occupancy(img, mode, bool(negate), occ_t, free_t)
     free_cells = occ == 0
     return OccupancyMap(
@@ -298,8 +417,11 @@ def load_ros_map(yaml_path: Path, map_id: str | None = None) -> OccupancyMap:
 
 
 # -- MovingAI -----------------------------------------------------------------------------------------
-def read_movingai(path: Path) -> np.ndarray:
-    """A MovingAI `.map` (CRLF or LF) -> [H, W] bool passable grid ('.', 'G', 'S' passable)."""
+def read_movingai(path: Path, max_cells: int | None = DEFAULT_LIMITS.max_cells) -> np.ndarray:
+    """A MovingAI `.map` (CRLF or LF) -> [H, W] bool passable grid ('.', 'G', 'S' passable).
+
+    Exactly `height` rows of exactly `width` characters (blank lines may follow); `max_cells` refuses a
+    larger header before any grid is made."""
     path = Path(path)
     try:
         # Every byte decodes as latin-1 (odd ones then fail as terrain); split on newlines only, not on
@@ -321,13 +443,22 @@ def read_movingai(path: Path) -> np.ndarray:
         if key not in header or not header[key].isdigit():
             raise MapError(path, key, "header field missing or not an integer", "a MovingAI map starts: type, height, width, map")
     h, w = int(header["height"]), int(header["width"])
+    if max_cells is not None:
+        MapLimits(max_cells=max_cells).check_cells(path, h, w)
     rows = lines[i + 1 : i + 1 + h]
     if len(rows) < h:
         raise MapError(path, "map", f"{len(rows)} rows, header says {h}")
-    grid = np.frombuffer("".join(r[:w].ljust(w, "@") for r in rows).encode("latin-1"), dtype=np.uint8).reshape(h, w)
-    short = [k + 1 for k, r in enumerate(rows) if len(r) < w]
-    if short:
-        raise MapError(path, f"row {short[0]}", f"{len(rows[short[0] - 1])} characters, header says {w}")
+    bad_rows = [k for k, r in enumerate(rows) if len(r) != w]
+    if bad_rows:
+        k = bad_rows[0]
+        others = f"; {len(bad_rows) - 1} other rows have the wrong length too" if len(bad_rows) > 1 else ""
+        raise MapError(path, f"row {k + 1}", f"{len(rows[k])} characters, header says {w} (line {i + 2 + k} of the "
+                       f"file){others}", "every row of the grid must have exactly the header's width")
+    extra = [k for k, ln in enumerate(lines[i + 1 + h :]) if ln.strip()]
+    if extra:
+        raise MapError(path, f"row {h + 1}", f"more rows follow the {h} the header says "
+                       f"(line {i + 2 + h + extra[0]} of the file)", "fix the header's height or remove the extra rows")
+    grid = np.frombuffer("".join(rows).encode("latin-1"), dtype=np.uint8).reshape(h, w)
     known = np.frombuffer((MOVINGAI_FREE + MOVINGAI_BLOCKED).encode(), np.uint8)
     bad = ~np.isin(grid, known)
     if bad.any():
@@ -336,16 +467,19 @@ def read_movingai(path: Path) -> np.ndarray:
     return np.isin(grid, np.frombuffer(MOVINGAI_FREE.encode(), np.uint8))
 
 
-def load_movingai(path: Path, resolution_m: float = 1.0, map_id: str | None = None) -> OccupancyMap:
+def load_movingai(path: Path, resolution_m: float = 1.0, map_id: str | None = None,
+                  limits: MapLimits = DEFAULT_LIMITS) -> OccupancyMap:
     """A MovingAI benchmark map as an OccupancyMap (`resolution_m` per cell; the format has none)."""
     path = Path(path)
-    free = read_movingai(path)
+    limits.check_resolution(path, "movingai_resolution_m", resolution_m)
+    free = read_movingai(path, limits.max_cells)
+    limits.check_extent(path, "movingai_resolution_m", free.shape[0], free.shape[1], resolution_m)
     return OccupancyMap(map_id=map_id or _map_id(path), traversable=free, resolution_m=resolution_m,
                         source={"loader": "movingai", "files": _files(path)})
 
 
 # -- semantic label images ----------------------------------------------------------------------------
-def load_semantic(legend_path: Path, map_id: str | None = None) -> OccupancyMap:
+def load_semantic(legend_path: Path, map_id: str | None = None, limits: MapLimits = DEFAULT_LIMITS) -> OccupancyMap:
     """A semantic label image with a legend (YAML or JSON):
 
         image: labels.png          # single-channel class ids, or RGB colours listed per class
@@ -366,16 +500,19 @@ def load_semantic(legend_path: Path, map_id: str | None = None) -> OccupancyMap:
     classes = rec.get("classes")
     if not isinstance(classes, list) or not classes:
         raise MapError(legend_path, "classes", "required: a list of {id, name[, traversable][, color]}")
-    res = _positive(legend_path, rec, "resolution")
+    if not isinstance(rec["image"], str):
+        raise MapError(legend_path, "image", f"{show(rec['image'])} is not a file name")
+    res = _positive(legend_path, rec, "resolution", limits)
     ox, oy, oyaw = _origin(legend_path, rec)
     image = (legend_path.parent / rec["image"]).resolve()
-    img = read_image(image, scale=False)
+    img = read_image(image, scale=False, max_cells=limits.max_cells)
+    limits.check_extent(legend_path, "resolution", img.shape[0], img.shape[1], res)
     ids: dict[int, tuple[str, bool]] = {}
     colours: dict[tuple[int, int, int], int] = {}
     for k, c in enumerate(classes):
         where = f"classes[{k}]"
         if not isinstance(c, dict) or not isinstance(c.get("id"), int) or not isinstance(c.get("name"), str):
-            raise MapError(legend_path, where, f"'{c}' needs an integer id and a name")
+            raise MapError(legend_path, where, f"{show(c)} needs an integer id and a name")
         name = c["name"].strip().lower().replace(" ", "_").replace("-", "_")
         trav = c.get("traversable")
         if trav is None:
@@ -387,14 +524,14 @@ def load_semantic(legend_path: Path, map_id: str | None = None) -> OccupancyMap:
                 raise MapError(legend_path, f"{where}.traversable", f"class '{c['name']}' is not in the built-in table",
                                "say traversable: true or false for it")
         if not isinstance(trav, bool):
-            raise MapError(legend_path, f"{where}.traversable", f"'{trav}' is not true or false")
+            raise MapError(legend_path, f"{where}.traversable", f"{show(trav)} is not true or false")
         if c["id"] in ids:
             raise MapError(legend_path, f"{where}.id", f"id {c['id']} listed twice")
         ids[c["id"]] = (name, trav)
         if "color" in c:
             col = c["color"]
             if not (isinstance(col, list) and len(col) == 3 and all(isinstance(v, int) and 0 <= v <= 255 for v in col)):
-                raise MapError(legend_path, f"{where}.color", f"'{col}' is not [r, g, b] in 0..255")
+                raise MapError(legend_path, f"{where}.color", f"{show(col)} is not [r, g, b] in 0..255")
             colours[tuple(col)] = c["id"]
     if img.ndim == 3:
         if not colours:
@@ -424,13 +561,13 @@ def load_semantic(legend_path: Path, map_id: str | None = None) -> OccupancyMap:
     )
 
 
-def load_map(path: Path, *, movingai_resolution_m: float = 1.0) -> OccupancyMap:
+def load_map(path: Path, *, movingai_resolution_m: float = 1.0, limits: MapLimits = DEFAULT_LIMITS) -> OccupancyMap:
     """Any supported map by its file: `.map` MovingAI; `.yaml/.yml/.json` a map_server YAML, or a semantic
-    legend when it lists `classes`."""
+    legend when it lists `classes`. Maps outside `limits` are refused (`MapError`)."""
     path = Path(path)
     if path.suffix == ".map":
-        return load_movingai(path, movingai_resolution_m)
+        return load_movingai(path, movingai_resolution_m, limits=limits)
     if path.suffix in (".yaml", ".yml", ".json"):
-        return load_semantic(path) if "classes" in _yaml(path) else load_ros_map(path)
+        return load_semantic(path, limits=limits) if "classes" in _yaml(path) else load_ros_map(path, limits=limits)
     raise MapError(path, None, f"unknown map format '{path.suffix}'",
                    "give a map_server .yaml, a semantic legend .yaml/.json, or a MovingAI .map")

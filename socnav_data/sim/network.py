@@ -4,12 +4,19 @@ map, extract from free space when a map has none, and plan on them.
 A network is a `networkx.Graph`: nodes carry `xy` (world metres), edges `length_m`, `polyline_xy` ([M, 2])
 and `start` (the node the polyline starts at). Shortest paths are networkx A* with the Euclidean
 heuristic (networks have thousands of edges, not millions: a Python search is fine here).
+
+Files must be UTF-8 JSON. Every coordinate must be finite and, when the loader is given the map's
+`Extent`, lie within the map's box grown by its margin: a coordinate in another frame (UTM, degrees)
+or a typo such as 1e300 is refused with a `MapError` naming the feature and position, instead of
+becoming an edge whose check would densify it into billions of points. Coordinates a little off the
+map stay allowed: `check_network` reports their edges as `off_map`.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,9 +26,85 @@ import numpy as np
 
 from ..errors import MapError
 from ..geometry import polyline_length
-from .maps import OccupancyMap
+from .maps import OccupancyMap, read_utf8, show
 
 SNAP_M = 1e-3  # vertices closer than this are one node (lines meet where they share a vertex)
+MAX_LISTED = 5  # bad coordinates named in one error (the count says how many more)
+
+
+@dataclass(frozen=True)
+class Extent:
+    """The world box (metres) network coordinates must lie in: the map's box grown by `margin_m`."""
+
+    x_min_m: float
+    y_min_m: float
+    x_max_m: float
+    y_max_m: float
+    margin_m: float
+
+    @staticmethod
+    def around(m: OccupancyMap, margin_m: float) -> Extent:
+        x0, y0, x1, y1 = m.world_bounds_m()
+        return Extent(x0, y0, x1, y1, margin_m)
+
+    def outside_m(self, pts: np.ndarray) -> np.ndarray:
+        """[N] how far each [N, 2] point lies outside the map's box (0 inside; inf for non-finite points)."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            dx = np.maximum.reduce([self.x_min_m - pts[:, 0], pts[:, 0] - self.x_max_m, np.zeros(len(pts))])
+            dy = np.maximum.reduce([self.y_min_m - pts[:, 1], pts[:, 1] - self.y_max_m, np.zeros(len(pts))])
+            d = np.hypot(dx, dy)
+        return np.where(np.isfinite(pts).all(axis=1), d, np.inf)
+
+    def describe(self) -> str:
+        return (f"the map spans x {self.x_min_m:.1f}..{self.x_max_m:.1f} m, y {self.y_min_m:.1f}..{self.y_max_m:.1f} m; "
+                f"coordinates may lie at most {self.margin_m:g} m outside it")
+
+
+class _Positions:
+    """Collects unusable coordinates while a file is read, to report them all in one error."""
+
+    def __init__(self, path: Path, extent: Extent | None) -> None:
+        self.path, self.extent = path, extent
+        self.bad: list[tuple[str, str]] = []
+        self.count = 0
+
+    def ok(self, pts: np.ndarray, where: Callable[[int], str]) -> bool:
+        """Whether every [N, 2] point is finite (and within the extent); records the others."""
+        if self.extent is not None:
+            dist = self.extent.outside_m(pts)
+            bad = np.flatnonzero(dist > self.extent.margin_m)
+        else:
+            dist = np.zeros(len(pts))
+            bad = np.flatnonzero(~np.isfinite(pts).all(axis=1))
+        self.count += bad.size
+        for j in bad[: max(0, MAX_LISTED - len(self.bad))]:
+            x, y = pts[j]
+            what = ("is not finite" if not (math.isfinite(x) and math.isfinite(y))
+                    else f"lies {_metres(dist[j])} outside the map")
+            self.bad.append((where(int(j)), f"({x:g}, {y:g}) {what}"))
+        return bad.size == 0
+
+    def raise_if_any(self) -> None:
+        if not self.bad:
+            return
+        listed = "; ".join(f"{w} {m}" for w, m in self.bad)
+        more = f" (and {self.count - len(self.bad)} more)" if self.count > len(self.bad) else ""
+        hint = "give coordinates in the map's world frame, metres from the same origin as the map"
+        if self.extent is not None:
+            hint = f"{self.extent.describe()}; {hint}, or raise --set network_max_outside_m=..."
+        raise MapError(self.path, self.bad[0][0], f"{self.count} unusable coordinate(s): {listed}{more}", hint)
+
+
+def _metres(d: float) -> str:
+    return f"{d:,.0f} m" if d < 1e7 else f"{d:.3g} m"
+
+
+def _points(path: Path, value: Any, where: str) -> np.ndarray:
+    """[N, >= 2] float64 positions of a JSON list, or `MapError`."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:  # strings, ragged lists, 400-digit integers
+        raise MapError(path, where, f"not a list of [x, y] numbers: {show(value)}") from exc
 
 
 def _add_edge(g: nx.Graph, a: int, b: int, poly: np.ndarray) -> None:
@@ -37,18 +120,25 @@ def _add_edge(g: nx.Graph, a: int, b: int, poly: np.ndarray) -> None:
 
 
 def _read_json(path: Path) -> Any:
+    text = read_utf8(path, "a GeoJSON or node/edge JSON road network")
     try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError as exc:
-        raise MapError(path, None, "file missing") from exc
+        return json.loads(text)
     except json.JSONDecodeError as exc:
+        raise MapError(path, None, f"invalid JSON: {exc}") from exc
+    except RecursionError as exc:
+        raise MapError(path, None, "invalid JSON: nested too deeply") from exc
+    except ValueError as exc:  # an integer longer than Python converts
         raise MapError(path, None, f"invalid JSON: {exc}") from exc
 
 
-def load_geojson(path: Path, rec: Any = None) -> nx.Graph:
-    """GeoJSON FeatureCollection of LineString/MultiLineString features in map coordinates (metres)."""
+def load_geojson(path: Path, rec: Any = None, extent: Extent | None = None) -> nx.Graph:
+    """GeoJSON FeatureCollection of LineString/MultiLineString features in map coordinates (metres).
+
+    Every position must be finite (and within `extent` when given); all unusable ones are listed in
+    one `MapError`, the first naming its feature and position."""
     path = Path(path)
     rec = _read_json(path) if rec is None else rec
+    positions = _Positions(path, extent)
     if not isinstance(rec, dict) or rec.get("type") != "FeatureCollection" or not isinstance(rec.get("features"), list):
         raise MapError(path, "type", "expected a GeoJSON FeatureCollection with a features list")
     g = nx.Graph()
@@ -67,65 +157,84 @@ def load_geojson(path: Path, rec: Any = None) -> nx.Graph:
         if not isinstance(geom, dict) or geom.get("type") not in ("LineString", "MultiLineString"):
             got = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
             raise MapError(path, where, f"type {got}: only LineString and MultiLineString are road network edges")
-        lines = [geom.get("coordinates")] if geom["type"] == "LineString" else geom.get("coordinates")
+        multi = geom["type"] == "MultiLineString"
+        lines = geom.get("coordinates") if multi else [geom.get("coordinates")]
         if not isinstance(lines, list):
             raise MapError(path, f"{where}.coordinates", "missing or not a list")
-        for line in lines:
-            try:
-                pts = np.asarray(line, dtype=np.float64)
-            except (TypeError, ValueError) as exc:
-                raise MapError(path, f"{where}.coordinates", f"not a list of [x, y] numbers: {exc}") from exc
-            if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] < 2 or not np.isfinite(pts[:, :2]).all():
+        for li, line in enumerate(lines):
+            pts = _points(path, line, f"{where}.coordinates")
+            if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] < 2:
                 raise MapError(path, f"{where}.coordinates",
                                f"a LineString needs >= 2 finite [x, y] positions, got shape {pts.shape}")
             pts = pts[:, :2]
+            prefix = f"{where}.coordinates" + (f"[{li}]" if multi else "")
+            if not positions.ok(pts, lambda j, prefix=prefix: f"{prefix}[{j}]"):
+                continue
             for a, b in zip(pts[:-1], pts[1:], strict=True):  # every vertex is a node: lines join at shared vertices
                 _add_edge(g, node(tuple(a)), node(tuple(b)), np.stack([a, b]))
+    positions.raise_if_any()
     if g.number_of_edges() == 0:
         raise MapError(path, "features", "no LineString edges")
     return g
 
 
-def load_graph_json(path: Path, rec: Any = None) -> nx.Graph:
-    """{"nodes": [{"id", "xy": [x, y]}], "edges": [{"from", "to"[, "polyline": [[x, y], ...]]}]} in metres."""
+def load_graph_json(path: Path, rec: Any = None, extent: Extent | None = None) -> nx.Graph:
+    """{"nodes": [{"id", "xy": [x, y]}], "edges": [{"from", "to"[, "polyline": [[x, y], ...]]}]} in metres.
+
+    Coordinates are checked as `load_geojson` checks them."""
     path = Path(path)
     rec = _read_json(path) if rec is None else rec
     if not isinstance(rec, dict) or not isinstance(rec.get("nodes"), list) or not isinstance(rec.get("edges"), list):
         raise MapError(path, None, "expected {\"nodes\": [...], \"edges\": [...]}")
+    positions = _Positions(path, extent)
     g = nx.Graph()
     index: dict[Any, int] = {}
     for k, n in enumerate(rec["nodes"]):
         xy = n.get("xy") if isinstance(n, dict) else None
         if not isinstance(xy, list) or len(xy) != 2 or not all(isinstance(v, (int, float)) for v in xy) or "id" not in n:
-            raise MapError(path, f"nodes[{k}]", f"'{n}' needs an id and xy [x, y]")
+            raise MapError(path, f"nodes[{k}]", f"{show(n)} needs an id and xy [x, y]")
+        if isinstance(n["id"], (list, dict)):
+            raise MapError(path, f"nodes[{k}].id", f"{show(n['id'])} is not a string or a number")
         if n["id"] in index:
-            raise MapError(path, f"nodes[{k}].id", f"id {n['id']} listed twice")
+            raise MapError(path, f"nodes[{k}].id", f"id {show(n['id'])} listed twice")
+        pt = _points(path, [xy], f"nodes[{k}].xy")
+        positions.ok(pt, lambda _j, k=k: f"nodes[{k}].xy")
         index[n["id"]] = len(index)
-        g.add_node(index[n["id"]], xy=np.array(xy, dtype=np.float64))
+        g.add_node(index[n["id"]], xy=pt[0])
+    positions.raise_if_any()  # before the edges, which measure from their nodes
     for k, e in enumerate(rec["edges"]):
-        if not isinstance(e, dict) or e.get("from") not in index or e.get("to") not in index:
-            raise MapError(path, f"edges[{k}]", f"'{e}': from/to must name listed node ids")
+        if not isinstance(e, dict) or not _listed(e.get("from"), index) or not _listed(e.get("to"), index):
+            raise MapError(path, f"edges[{k}]", f"{show(e)}: from/to must name listed node ids")
         a, b = index[e["from"]], index[e["to"]]
         pa, pb = g.nodes[a]["xy"], g.nodes[b]["xy"]
-        poly = np.asarray(e.get("polyline") or [pa, pb], dtype=np.float64)
+        poly = _points(path, e.get("polyline") or [pa, pb], f"edges[{k}].polyline")
         if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 2:
             raise MapError(path, f"edges[{k}].polyline", "needs >= 2 [x, y] points")
+        if not positions.ok(poly, lambda j, k=k: f"edges[{k}].polyline[{j}]"):
+            continue
         if np.hypot(*(poly[0] - pb)) <= SNAP_M and np.hypot(*(poly[-1] - pa)) <= SNAP_M:
             poly = poly[::-1]  # given from `to` to `from`
         if np.hypot(*(poly[0] - pa)) > SNAP_M or np.hypot(*(poly[-1] - pb)) > SNAP_M:
             raise MapError(path, f"edges[{k}].polyline", f"runs {poly[0].tolist()} -> {poly[-1].tolist()}, not between its "
                            f"nodes {pa.tolist()} and {pb.tolist()}", "start and end the polyline at its nodes")
         _add_edge(g, a, b, poly)
+    positions.raise_if_any()
     if g.number_of_edges() == 0:
         raise MapError(path, "edges", "no edges")
     return g
 
 
-def load_network(path: Path) -> nx.Graph:
-    """A road network file: GeoJSON (`"type": "FeatureCollection"`) or the node/edge JSON."""
+def _listed(node_id: Any, index: dict[Any, int]) -> bool:
+    """Whether a from/to value names a node (an unhashable value, a list say, names none)."""
+    return not isinstance(node_id, (list, dict)) and node_id in index
+
+
+def load_network(path: Path, extent: Extent | None = None) -> nx.Graph:
+    """A road network file: GeoJSON (`"type": "FeatureCollection"`) or the node/edge JSON; coordinates
+    outside `extent` (when given) or not finite are refused."""
     rec = _read_json(path)
     geo = isinstance(rec, dict) and rec.get("type") == "FeatureCollection"
-    return load_geojson(path, rec) if geo else load_graph_json(path, rec)
+    return load_geojson(path, rec, extent) if geo else load_graph_json(path, rec, extent)
 
 
 @dataclass(frozen=True)
