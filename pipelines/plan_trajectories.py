@@ -18,11 +18,12 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import networkx as nx
 import numpy as np
 
+from socnav_data.config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt, Seed
 from socnav_data.errors import ConfigError, MapError
 from socnav_data.io.shards import write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, write_manifest
@@ -53,27 +54,27 @@ log = logging.getLogger(__name__)
 class Config:
     """plan_trajectories parameters (paper values where the paper gives them)."""
 
-    trajectories: int = 100  # N standard trajectories per map
-    recoveries: int = 2  # K recovery trajectories per standard one
-    seed: int = 0
+    trajectories: PositiveInt = 100  # N standard trajectories per map
+    recoveries: NonNegativeInt = 2  # K recovery trajectories per standard one
+    seed: Seed = 0
     standard: StandardSpec = field(default_factory=StandardSpec)
     recovery: RecoverySpec = field(default_factory=RecoverySpec)
-    network_min_clearance_m: float = 0.3  # a network edge must keep this from obstacles (checked, or extracted at)
-    offending_edges: str = "drop"  # what to do with network edges that fail the check: drop | keep | fail
-    prune_spur_m: float = 3.0  # extracted networks: dead ends shorter than this are pruned
-    without_network: str = "extract"  # a map with no network file: extract one (skeleton), or plan on the grid
-    grid_clearance_weight: float = 1.0  # grid planning: extra cost near obstacles (see GridPlanner)
-    grid_clearance_ref_m: float = 1.0
-    movingai_resolution_m: float = 1.0  # MovingAI maps have no scale: metres per cell
-    row_group_rows: int = 50
+    network_min_clearance_m: NonNegativeFloat = 0.3  # a network edge must keep this from obstacles (checked, or extracted at)
+    offending_edges: Literal["drop", "keep", "fail"] = "drop"  # what to do with network edges that fail the check
+    prune_spur_m: NonNegativeFloat = 3.0  # extracted networks: dead ends shorter than this are pruned
+    without_network: Literal["extract", "grid"] = "extract"  # a map with no network file: extract one (skeleton), or grid A*
+    grid_clearance_weight: NonNegativeFloat = 1.0  # grid planning: extra cost near obstacles (see GridPlanner)
+    grid_clearance_ref_m: PositiveFloat = 1.0
+    movingai_resolution_m: PositiveFloat = 1.0  # MovingAI maps have no scale: metres per cell
+    row_group_rows: PositiveInt = 50
     # Sanity bounds (a typo'd resolution turns a building into a continent: 4 GB of trajectories).
     # Rooms and buildings are 1-10 cm a cell, city maps 0.1-2 m and a few km a side: raise these for
     # a map that really is larger.
-    min_resolution_m: float = 0.001  # metres per cell, inclusive
-    max_resolution_m: float = 10.0
-    max_map_extent_m: float = 20_000.0  # longest side of a map
-    max_map_cells: int = 100_000_000  # ~40 bytes a cell at the peak of loading and network extraction
-    network_max_outside_m: float = 1_000.0  # a road network coordinate farther off the map is refused
+    min_resolution_m: PositiveFloat = 0.001  # metres per cell, inclusive
+    max_resolution_m: PositiveFloat = 10.0
+    max_map_extent_m: PositiveFloat = 20_000.0  # longest side of a map
+    max_map_cells: PositiveInt = 100_000_000  # ~40 bytes a cell at the peak of loading and network extraction
+    network_max_outside_m: NonNegativeFloat = 1_000.0  # a road network coordinate farther off the map is refused
 
     def __post_init__(self) -> None:
         if self.trajectories < 1 or self.recoveries < 0:

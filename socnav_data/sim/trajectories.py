@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 
+from ..config import NonNegativeFloat, PositiveFloat, PositiveInt
 from ..errors import ConfigError
 from ..geometry import polyline_length, wrap_angle
 from .maps import OccupancyMap
@@ -42,9 +43,9 @@ LEFT, RIGHT = "left", "right"
 class StandardSpec:
     """Standard trajectories (paper defaults)."""
 
-    min_geodesic_m: float = 50.0  # ell_min
-    step_m: float = 0.05  # point spacing, as the recovery segments
-    max_attempts: int = 200  # start/goal draws per trajectory before giving up (counted)
+    min_geodesic_m: NonNegativeFloat = 50.0  # ell_min
+    step_m: PositiveFloat = 0.05  # point spacing, as the recovery segments
+    max_attempts: PositiveInt = 200  # start/goal draws per trajectory before giving up (counted)
 
     def __post_init__(self) -> None:
         if self.step_m <= 0 or self.min_geodesic_m < 0 or self.max_attempts < 1:
@@ -56,14 +57,14 @@ class StandardSpec:
 class RecoverySpec:
     """Recovery trajectories (paper defaults; the offset range and clearance are not given there)."""
 
-    convergence_m: float = 5.0
-    lateral_offset_min_m: float = 0.3  # indoor corridors are ~2 m wide: larger offsets start in the wall
-    lateral_offset_max_m: float = 1.0
-    heading_min_deg: float = 45.0
-    heading_max_deg: float = 90.0
-    step_m: float = 0.05
-    noise_std_m: float = 0.01
-    min_clearance_m: float = 0.3
+    convergence_m: PositiveFloat = 5.0
+    lateral_offset_min_m: NonNegativeFloat = 0.3  # indoor corridors are ~2 m wide: larger offsets start in the wall
+    lateral_offset_max_m: NonNegativeFloat = 1.0
+    heading_min_deg: PositiveFloat = 45.0
+    heading_max_deg: PositiveFloat = 90.0
+    step_m: PositiveFloat = 0.05
+    noise_std_m: NonNegativeFloat = 0.01
+    min_clearance_m: NonNegativeFloat = 0.3
 
     def __post_init__(self) -> None:
         if not 0 <= self.lateral_offset_min_m <= self.lateral_offset_max_m:
