@@ -8,12 +8,17 @@ touching stage code.
 
 from __future__ import annotations
 
+import gc
+import logging
 import multiprocessing as mp
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from multiprocessing import resource_tracker
+from multiprocessing import util as mp_util
+from multiprocessing.synchronize import SemLock
 from typing import Any, Generic, TypeVar
 
 from tqdm import tqdm
@@ -22,6 +27,9 @@ from .errors import ConfigError, SocnavError
 
 T = TypeVar("T")
 R = TypeVar("R")
+log = logging.getLogger(__name__)
+# Codes of failures outside the typed errors: bugs (or the machine), logged with their traceback.
+BUG_CODES = ("unexpected_error", "transport_error")
 
 
 @dataclass(frozen=True)
@@ -34,6 +42,7 @@ class ItemResult(Generic[R]):
     code: str = ""
     message: str = ""
     error: SocnavError | None = None  # the typed error itself (path, field, hint), when the item raised one
+    traceback: str = ""  # the formatted traceback of an `unexpected_error` (a bug): for logs, not manifests
 
 
 def _call(fn: Callable[[T], R], item_id: str, item: T) -> ItemResult[R]:
@@ -42,8 +51,17 @@ def _call(fn: Callable[[T], R], item_id: str, item: T) -> ItemResult[R]:
     except SocnavError as exc:
         return ItemResult(item_id, False, code=exc.code, message=str(exc), error=exc)
     except Exception as exc:  # an unexpected failure of one item is recorded, not fatal to the run
-        tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        return ItemResult(item_id, False, code="unexpected_error", message=f"{item_id}: {tb}")
+        line = traceback.format_exception_only(type(exc), exc)[-1].strip()
+        return ItemResult(item_id, False, code="unexpected_error", message=f"{item_id}: {line}",
+                          traceback=traceback.format_exc())
+
+
+def _logged(res: ItemResult[R]) -> ItemResult[R]:
+    """Log a bug's traceback at ERROR (the one-line message stays in the result and the manifest)."""
+    if res.code in BUG_CODES:
+        log.error("%s [%s: a bug, not a problem of the input]\n%s",
+                  res.message, res.code, res.traceback.rstrip() or "(no traceback)")
+    return res
 
 
 def run_items(
@@ -72,11 +90,49 @@ def run_items(
             for item_id, item in items:
                 res = _call(fn, item_id, item)
                 bar.update(1)
-                yield res
+                yield _logged(res)
             return
-        yield from _run_pool(fn, items, workers, bar)
+        tracker_was_running = _tracker_running()
+        results = _run_pool(fn, items, workers, bar)
+        try:
+            for res in results:
+                yield _logged(res)
+        finally:
+            results.close()  # shuts the pools down, also when the caller stops early
+            del results
+            if not tracker_was_running:
+                _stop_tracker()
     finally:
         bar.close()
+
+
+def _tracker_running() -> bool:
+    """Whether this process already holds multiprocessing's resource tracker (started here or inherited)."""
+    return getattr(resource_tracker._resource_tracker, "_fd", None) is not None
+
+
+def _stop_tracker() -> None:
+    """Stop and reap the resource tracker that our pools started, once their semaphores are gone.
+
+    The tracker is a child process that outlives its parent by design ("no need to wait on pid"): left
+    running it is orphaned when the CLI exits, and under a parent that does not reap orphans (a
+    container's shell as PID 1, a CI runner, a subreaper) it stays behind as a `<defunct>` process. Our
+    pools are shut down here, so their queues' semaphores are collected first; if any is still alive
+    (held elsewhere), or another child process is alive, the tracker is left alone: unregistering into a
+    stopped tracker relaunches it, and the tracker only ends once every process holding its pipe has.
+    """
+    gc.collect()
+    registry = getattr(mp_util, "_finalizer_registry", None)
+    if registry is None or any(getattr(f, "_callback", None) is SemLock._cleanup for f in list(registry.values())):
+        return
+    if mp.active_children():  # another process holds the tracker's pipe: stopping would wait for it
+        return
+    stop = getattr(resource_tracker._resource_tracker, "_stop", None)
+    if stop is not None:
+        try:
+            stop()
+        except (OSError, ChildProcessError):  # already gone: nothing left to reap
+            pass
 
 
 def _new_pool(workers: int) -> ProcessPoolExecutor:
@@ -91,7 +147,8 @@ def _transport_failure(item_id: str, exc: BaseException) -> ItemResult[Any]:
         return ItemResult(item_id, False, code="worker_died",
                           message=f"{item_id}: the worker process died (crash or out of memory): {exc}")
     return ItemResult(item_id, False, code="transport_error",
-                      message=f"{item_id}: {type(exc).__name__} sending the item or its result between processes: {exc}")
+                      message=f"{item_id}: {type(exc).__name__} sending the item or its result between processes: {exc}",
+                      traceback="".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
 
 
 def _run_alone(fn: Callable[[T], R], item_id: str, item: T) -> ItemResult[R]:

@@ -13,23 +13,50 @@ no folder that looks complete.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
+import stat
 import zipfile
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import EpisodeError, InterpolationError
+from .errors import ConfigError, EpisodeError, InterpolationError
 from .geometry import NS_PER_S, Pose2D, cumulative_path_m, interpolate_se2
+from .io.images import ImageError, check_jpeg
 from .manifest import read_json_record
 from .schemas import check_record
 
 EPISODE_SCHEMA = "episode.v1"
 POSE_ARRAYS = ("stamp_ns", "x_m", "y_m", "yaw_rad")
+# Bounds episode.v1 does not state (yet): checked at write and at read, so that a bad episode.json is an
+# input error naming its field, not an overflow deep inside the sample builder.
+MAX_GAP_S = 3600.0  # the longest pose hole an Episode may declare interpolable (an hour: already no trajectory)
+MAX_IMAGE_SIDE = 65535  # JPEG's own limit on a side
+INT64_MAX = 2**63 - 1
+
+
+class FrameError(EpisodeError):
+    """A frame of an Episode cannot be used: unreadable, not a JPEG, truncated or corrupt."""
+
+    code = "bad_frame"
+
+
+class FrameSizeError(FrameError):
+    """A frame's size (from its JPEG header) is not the Episode camera's width x height."""
+
+    code = "frame_size_mismatch"
+    size: tuple[int, int] | None = None  # the frame's (width, height), where known
+
+
+class FrameOutsideError(FrameError):
+    """A frame path resolves outside its Episode folder (a symlink out of it): its bytes are not read."""
+
+    code = "frame_outside_episode"
 
 
 @dataclass(frozen=True)
@@ -117,8 +144,11 @@ class EpisodeMeta:
         return rec
 
     @staticmethod
-    def from_json(rec: dict[str, Any]) -> EpisodeMeta:
-        """Inverse of `to_json` (the record must already be schema-valid)."""
+    def from_json(rec: dict[str, Any], path: str | Path | None = None) -> EpisodeMeta:
+        """Inverse of `to_json`. The record must already be schema-valid; what the schema does not say
+        (known camera/tag/check fields, finite numbers, bounds) is checked here: `EpisodeError` naming
+        `path` and every offending field."""
+        raise_record_problems(path, rec)
         cam = dict(rec["camera"])
         cam["distortion"] = tuple(cam.get("distortion", ()))
         sc = rec["scale"]
@@ -147,6 +177,80 @@ class EpisodeMeta:
         )
 
 
+def _field_names(cls: type) -> set[str]:
+    return {f.name for f in fields(cls)}
+
+
+def _non_finite(value: Any, where: str, out: list[tuple[str, str]]) -> None:
+    """Collect every NaN/Infinity in a JSON value (Python's json reads them; JSON Schema lets them by)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        out.append((where, f"{value} is not a finite number"))
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _non_finite(v, f"{where}.{k}" if where else str(k), out)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _non_finite(v, f"{where}[{i}]", out)
+
+
+def record_problems(rec: dict[str, Any]) -> list[tuple[str, str]]:
+    """(field, reason) of everything wrong in a schema-valid episode.json record that the schema misses.
+
+    Fields read into dataclasses must be known ones (an extra `camera` key would be a TypeError later),
+    the numbers computed with finite (camera, poses, tags, scale), `poses.max_gap_s` within
+    (0, MAX_GAP_S], image sides within JPEG's limit (and set when there are frames), nanosecond times
+    within int64.
+    """
+    out: list[tuple[str, str]] = []
+    # The numbers the library computes with (free-form `extra`, `filters`, `source`, `scale.details` aside).
+    for name in ("camera", "poses", "tags"):
+        _non_finite(rec[name], name, out)
+    _non_finite({k: v for k, v in rec["scale"].items() if k != "details"}, "scale", out)
+    for name, value, cls in [("camera", rec["camera"], Camera)] + [
+        (f"scale.checks[{i}]", c, ScaleCheck) for i, c in enumerate(rec["scale"].get("checks", []))
+    ] + [(f"tags[{i}]", t, TagSpan) for i, t in enumerate(rec["tags"])]:
+        unknown = sorted(set(value) - _field_names(cls))
+        if unknown:
+            out.append((name, f"unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(_field_names(cls)))}"))
+    cam = rec["camera"]
+    for side in ("width", "height"):
+        if cam[side] > MAX_IMAGE_SIDE:
+            out.append((f"camera.{side}", f"{cam[side]} px is beyond JPEG's limit of {MAX_IMAGE_SIDE}"))
+    if rec["frames"]["count"] > 0 and (cam["width"] < 1 or cam["height"] < 1):
+        out.append(("camera", f"{rec['frames']['count']} frames but image size {cam['width']}x{cam['height']}"))
+    gap = rec["poses"].get("max_gap_s", 0.5)
+    if isinstance(gap, int | float) and math.isfinite(gap) and not 0 < gap <= MAX_GAP_S:
+        out.append(("poses.max_gap_s", f"{gap} s is outside (0, {MAX_GAP_S:g}] s"))
+    stamps = [(f"tags[{i}].{k}", t[k]) for i, t in enumerate(rec["tags"]) for k in ("start_ns", "end_ns")]
+    stamps += [(f"source.time_range_ns[{i}]", v) for i, v in enumerate(rec["source"].get("time_range_ns", []))]
+    for name, v in stamps:
+        if isinstance(v, int) and abs(v) > INT64_MAX:
+            out.append((name, f"{v} does not fit int64 nanoseconds"))
+    for i, t in enumerate(rec["tags"]):
+        if isinstance(t.get("start_ns"), int) and isinstance(t.get("end_ns"), int) and t["start_ns"] > t["end_ns"]:
+            out.append((f"tags[{i}]", f"start_ns {t['start_ns']} after end_ns {t['end_ns']}"))
+    return out
+
+
+def raise_record_problems(path: str | Path | None, rec: dict[str, Any]) -> None:
+    """`EpisodeError` naming every problem of `record_problems` at once (none: returns)."""
+    problems = record_problems(rec)
+    if problems:
+        raise EpisodeError(path, ", ".join(f for f, _ in problems), "; ".join(f"{f}: {m}" for f, m in problems),
+                           "fix episode.json (or rewrite the Episode with its converter)")
+
+
+def _gap_ns(max_gap_s: float, name: str = "max_gap_s") -> int:
+    """Seconds -> int nanoseconds for a pose-gap bound; a typed error instead of an overflow."""
+    try:
+        value = float(max_gap_s)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (math.isfinite(value) and 0 <= value <= MAX_GAP_S):
+        raise ConfigError(None, name, f"{max_gap_s!r} is not a number of seconds in [0, {MAX_GAP_S:g}]")
+    return int(value * NS_PER_S)
+
+
 @dataclass(frozen=True)
 class PoseTrack:
     """A time-stamped planar trajectory: [T] arrays in a gravity-aligned world frame."""
@@ -170,8 +274,8 @@ class PoseTrack:
             self.y_m,
             self.yaw_rad,
             query_ns,
-            max_gap_ns=int(max_gap_s * NS_PER_S),
-            edge_tolerance_ns=int(edge_tolerance_s * NS_PER_S),
+            max_gap_ns=_gap_ns(max_gap_s),
+            edge_tolerance_ns=_gap_ns(edge_tolerance_s, "edge_tolerance_s"),
         )
 
     def pose_at(self, stamp_ns: int, max_gap_s: float, edge_tolerance_s: float = 0.0) -> Pose2D:
@@ -203,8 +307,36 @@ class Episode:
         return self.root / "frames" / f"{index:06d}.jpg"
 
     def frame_bytes(self, index: int) -> bytes:
-        """The JPEG bytes of frame `index`, exactly as stored."""
-        return self.frame_path(index).read_bytes()
+        """The bytes of frame `index`, exactly as stored; raises `FrameError` when it cannot be read and
+        `FrameOutsideError` for a symlink that leads out of the Episode folder (nothing outside is read)."""
+        path = self.frame_path(index)
+        try:
+            if stat.S_ISLNK(os.lstat(path).st_mode):  # an lstat per frame; a realpath only for links
+                real, root = os.path.realpath(path), os.path.realpath(self.root)
+                if os.path.commonpath([real, root]) != root:
+                    raise FrameOutsideError(path, None, f"is a symlink to {real}, outside the Episode folder",
+                                            "frames must be files inside the Episode; copy them in")
+            return path.read_bytes()
+        except OSError as exc:
+            raise FrameError(path, None, f"cannot read: {exc.strerror or exc}") from exc
+
+    def checked_frame(self, index: int, decode: bool = True) -> bytes:
+        """The bytes of frame `index` once they are known to be a whole JPEG of the camera's size.
+
+        Raises `FrameError` (unreadable, empty, not a JPEG, truncated, header or, with `decode`, data
+        corrupt), `FrameSizeError` (another size than episode.json's camera) or `FrameOutsideError`.
+        """
+        data = self.frame_bytes(index)
+        try:
+            h, w = check_jpeg(data, decode=decode)
+        except ImageError as exc:
+            raise FrameError(self.frame_path(index), None, exc.reason, exc.hint) from exc
+        cam = self.meta.camera
+        if (w, h) != (cam.width, cam.height):
+            err = FrameSizeError(self.frame_path(index), None, f"is {w}x{h}, episode.json's camera says {cam.width}x{cam.height}")
+            err.size = (w, h)
+            raise err
+        return data
 
 
 def _check_pose_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -218,6 +350,9 @@ def _check_pose_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
             raise EpisodeError(path, name, f"shape {arr.shape}, expected {n} like stamp_ns")
     if arrays["stamp_ns"].dtype != np.int64:
         raise EpisodeError(path, "stamp_ns", f"dtype {arrays['stamp_ns'].dtype}, expected int64 nanoseconds")
+    for name, kinds in (("x_m", "fi"), ("y_m", "fi"), ("yaw_rad", "fi"), ("frame_index", "i")):
+        if name in arrays and arrays[name].dtype.kind not in kinds:
+            raise EpisodeError(path, name, f"dtype {arrays[name].dtype}, expected {'integers' if kinds == 'i' else 'floats'}")
     if n[0] < 2:
         raise EpisodeError(path, "stamp_ns", f"{n[0]} pose(s): an episode needs at least 2")
     if not np.all(np.diff(arrays["stamp_ns"]) > 0):
@@ -276,6 +411,7 @@ def write_episode(
         raise EpisodeError(out_dir / "episode.json", "camera", "an Episode with frames needs the image width and height")
     rec = meta.to_json(pose_count=len(poses), frame_count=len(stamps))
     check_record(EPISODE_SCHEMA, rec, out_dir / "episode.json")
+    raise_record_problems(out_dir / "episode.json", rec)
     _save_npz(tmp / "poses.npz", arrays)
     _save_npz(tmp / "frames.npz", {"stamp_ns": np.asarray(stamps, dtype=np.int64)})
     (tmp / "episode.json").write_text(json.dumps(rec, indent=1, sort_keys=True) + "\n")
@@ -308,6 +444,7 @@ def read_episode(root: Path) -> Episode:
     """Read and check an Episode folder; raises `EpisodeError`/`SchemaError` naming file and field."""
     root = Path(root)
     rec = read_json_record(root / "episode.json", EPISODE_SCHEMA, EpisodeError, "is this an Episode folder?")
+    meta = EpisodeMeta.from_json(rec, root / "episode.json")  # checks what the schema does not say
     arrays = _load_npz(root / "poses.npz")
     _check_pose_arrays(root / "poses.npz", arrays)
     if arrays["stamp_ns"].shape[0] != rec["poses"]["count"]:
@@ -317,13 +454,21 @@ def read_episode(root: Path) -> Episode:
     fstamps = _load_npz(root / "frames.npz").get("stamp_ns")
     if fstamps is None:
         raise EpisodeError(root / "frames.npz", "stamp_ns", "array missing")
+    if fstamps.ndim != 1 or fstamps.dtype != np.int64:
+        raise EpisodeError(root / "frames.npz", "stamp_ns", f"{fstamps.dtype} of shape {fstamps.shape}, expected int64 [F]")
     if fstamps.shape[0] != rec["frames"]["count"]:
         raise EpisodeError(
             root / "frames.npz", "stamp_ns", f"{fstamps.shape[0]} frame stamps, episode.json says {rec['frames']['count']}"
         )
     if fstamps.shape[0] > 1 and not np.all(np.diff(fstamps) > 0):
         raise EpisodeError(root / "frames.npz", "stamp_ns", "frame stamps not strictly increasing")
-    n_files = sum(1 for _ in (root / "frames").glob("*.jpg")) if (root / "frames").is_dir() else 0
+    frames_dir = root / "frames"
+    if frames_dir.is_symlink():
+        real, top = os.path.realpath(frames_dir), os.path.realpath(root)
+        if os.path.commonpath([real, top]) != top:
+            raise FrameOutsideError(frames_dir, None, f"is a symlink to {real}, outside the Episode folder",
+                                    "frames must be files inside the Episode; copy them in")
+    n_files = sum(1 for _ in frames_dir.glob("*.jpg")) if frames_dir.is_dir() else 0
     if n_files != fstamps.shape[0]:
         raise EpisodeError(root / "frames", None, f"{n_files} JPEG files, frames.npz has {fstamps.shape[0]} stamps")
     poses = PoseTrack(
@@ -333,7 +478,7 @@ def read_episode(root: Path) -> Episode:
         yaw_rad=arrays["yaw_rad"].astype(np.float64),
         frame_index=arrays.get("frame_index"),
     )
-    return Episode(root=root, meta=EpisodeMeta.from_json(rec), poses=poses, frame_stamp_ns=fstamps)
+    return Episode(root=root, meta=meta, poses=poses, frame_stamp_ns=fstamps)
 
 
 def find_episodes(paths: Iterable[Path]) -> list[Path]:

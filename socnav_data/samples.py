@@ -9,22 +9,32 @@ The builder is a chain of small iterator steps (STYLE.md 5):
     anchors -> windows -> goals -> tags -> records
 Randomness (goal distance, arrived share) is drawn from a generator seeded by (seed, episode id,
 anchor index), so a sample does not depend on which worker built it or in what order.
+
+Frames are checked as they enter (`FrameGate`): each frame a sample would use is read and checked once
+(a file inside the Episode folder, JPEG markers, header size against the Episode camera, a strict decode
+at 1/8 scale), and a refused frame is as if it were not there: a slot takes the nearest usable frame
+within the tolerance, else it is masked (o_t: the anchor is dropped). Each refused frame is counted once
+in `BuildStats.dropped` by its reason (`bad_frame`, `frame_size_mismatch`, `frame_outside_episode`),
+each anchor lost to it as `anchor_frame_refused`; an Episode none of whose frames is usable fails.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .episode import Episode
+from .episode import Episode, FrameError, FrameSizeError
+from .errors import ConfigError, EpisodeError
 from .geometry import NS_PER_S, Pose2D, stationary_spans, to_robot_frame, wrap_angle
 
 SAMPLE_SCHEMA = "sample.point_goal.v1"
 GOAL_POLICIES = ("path_distance", "time_ahead")
+FRAME_DROP_CODES = ("bad_frame", "frame_size_mismatch", "frame_outside_episode")  # per refused frame
+FRAME_CHECKS = ("decode", "header")
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,15 @@ class SampleSpec:
     stationary_max_speed_mps: float = 0.1
     stationary_min_s: float = 1.0
     seed: int = 0
+    # How each frame a sample uses is checked (`FrameGate`): "decode" also decodes it strictly (at 1/8
+    # scale), as the validator does, so that damage inside the JPEG data never reaches a shard; "header"
+    # checks markers and header size only. Measured (build-samples stage, 2 cores): "decode" +4 % for
+    # 224x160 frames, +34 % for noisy 1280x720 ones (135 KB); "header" no measurable cost.
+    frame_check: str = "decode"
+
+    def __post_init__(self) -> None:
+        if self.frame_check not in FRAME_CHECKS:
+            raise ConfigError(None, "samples.frame_check", f"'{self.frame_check}' is not one of {FRAME_CHECKS}")
 
 
 @dataclass
@@ -88,6 +107,89 @@ class Window:
     tags: list[str] = field(default_factory=list)
 
 
+class FrameGate:
+    """The frames of one Episode, each checked once, the first time a sample needs it.
+
+    `usable(i)` reads and checks frame i (`Episode.checked_frame`: inside the folder, JPEG markers,
+    header size against the camera, strict decode at 1/8 scale; ~40 us for 224x160) and counts a refused
+    frame in `stats.dropped` by its code. `data(i)` gives a usable frame's bytes: the last few MiB of them
+    are kept, as consecutive samples share frames (at 1 Hz each frame serves up to 6 samples).
+    """
+
+    def __init__(self, ep: Episode, stats: BuildStats, decode: bool = True, keep_bytes: int = 32 << 20) -> None:
+        self.ep = ep
+        self.stats = stats
+        self.decode = decode
+        self.keep_bytes = keep_bytes
+        self.verdict: dict[int, bool] = {}
+        self.refused: Counter[str] = Counter()
+        self.sizes: Counter[tuple[int, int]] = Counter()  # (width, height) of frames refused for their size
+        self._cache: OrderedDict[int, bytes] = OrderedDict()
+        self._cached = 0
+
+    @property
+    def admitted(self) -> int:
+        return sum(self.verdict.values())
+
+    def usable(self, i: int) -> bool:
+        ok = self.verdict.get(i)
+        if ok is not None:
+            return ok
+        try:
+            data = self.ep.checked_frame(i, decode=self.decode)
+        except FrameError as exc:
+            self.verdict[i] = False
+            self.refused[exc.code] += 1
+            self.stats.dropped[exc.code] += 1
+            if isinstance(exc, FrameSizeError) and exc.size:
+                self.sizes[exc.size] += 1
+            return False
+        self.verdict[i] = True
+        self._keep(i, data)
+        return True
+
+    def data(self, i: int) -> bytes:
+        """The bytes of a frame `usable` admitted."""
+        data = self._cache.get(i)
+        if data is None:
+            data = self.ep.frame_bytes(i)
+            self._keep(i, data)
+        else:
+            self._cache.move_to_end(i)
+        return data
+
+    def nearest(self, stamps: np.ndarray, t_ns: int, tol_ns: int) -> int:
+        """The usable frame nearest to `t_ns` within `tol_ns` (ties: the earlier), -1 where none."""
+        lo = int(np.searchsorted(stamps, t_ns - tol_ns, side="left"))
+        hi = int(np.searchsorted(stamps, t_ns + tol_ns, side="right"))
+        for i in sorted(range(lo, hi), key=lambda k: (abs(int(stamps[k]) - t_ns), k)):
+            if self.usable(i):
+                return i
+        return -1
+
+    def _keep(self, i: int, data: bytes) -> None:
+        self._cache[i] = data
+        self._cached += len(data)
+        while self._cached > self.keep_bytes and len(self._cache) > 1:
+            self._cached -= len(self._cache.popitem(last=False)[1])
+
+    def check_any_usable(self) -> None:
+        """Raise `EpisodeError` when frames were checked and none was usable (the Episode, not a frame, is
+        wrong: most often episode.json's camera size)."""
+        if not self.verdict or self.admitted:
+            return
+        n = len(self.verdict)
+        cam = self.ep.meta.camera
+        if self.refused.get(FrameSizeError.code) == n:
+            sizes = ", ".join(f"{w}x{h} ({c})" for (w, h), c in self.sizes.most_common(3))
+            raise EpisodeError(self.ep.root / "episode.json", "camera",
+                               f"says {cam.width}x{cam.height} but all {n} frames checked are {sizes}",
+                               "set camera.width/height to the frames' size, or convert the source again")
+        counts = ", ".join(f"{k}={v}" for k, v in sorted(self.refused.items()))
+        raise EpisodeError(self.ep.root / "frames", None, f"none of the {n} frames checked is usable ({counts})",
+                           "the frames are damaged or not JPEG files of the camera's size; convert the source again")
+
+
 def _stable_u64(text: str) -> int:
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little")
 
@@ -102,29 +204,46 @@ def _nearest(sorted_ns: np.ndarray, query_ns: np.ndarray, tol_ns: int) -> np.nda
     return np.where(np.abs(sorted_ns[pick] - query_ns) <= tol_ns, pick, -1)
 
 
-def windows(ep: Episode, spec: SampleSpec, stats: BuildStats) -> Iterator[Window]:
-    """Anchors at `spec.sample_rate_hz` with their history and future slots."""
+def windows(ep: Episode, spec: SampleSpec, stats: BuildStats, gate: FrameGate | None = None) -> Iterator[Window]:
+    """Anchors at `spec.sample_rate_hz` with their history and future slots, on usable frames only
+    (`gate`: a refused frame gives way to the nearest usable one within the tolerance, else no frame)."""
     frames = ep.frame_stamp_ns
     if frames.shape[0] == 0:
         return
+    gate = gate if gate is not None else FrameGate(ep, stats, decode=spec.frame_check == "decode")
     gap_s = spec.max_pose_gap_s if spec.max_pose_gap_s is not None else ep.meta.max_gap_s
     tol_ns = int(spec.frame_tolerance_s * NS_PER_S)
     step_ns = int(round(spec.step_s * NS_PER_S))
     period_ns = int(round(NS_PER_S / spec.sample_rate_hz))
     grid = np.arange(int(frames[0]), int(frames[-1]) + 1, period_ns, dtype=np.int64)
-    anchor_frames = _nearest(frames, grid, min(tol_ns, period_ns // 2))
+    anchor_tol_ns = min(tol_ns, period_ns // 2)
+    anchor_frames = _nearest(frames, grid, anchor_tol_ns)
     seen: set[int] = set()
+    lost: set[int] = set()  # refused frames that cost an anchor (counted once each)
     hist_off = np.arange(-spec.history, 1, dtype=np.int64) * step_ns
     fut_off = np.arange(1, spec.future + 1, dtype=np.int64) * step_ns
     for j, fi in enumerate(anchor_frames):
         if fi < 0 or int(fi) in seen:
             continue
+        if not gate.usable(int(fi)):
+            alt = gate.nearest(frames, int(grid[j]), anchor_tol_ns)
+            if alt < 0:
+                if int(fi) not in lost:
+                    lost.add(int(fi))
+                    stats.dropped["anchor_frame_refused"] += 1
+                continue
+            fi = np.int64(alt)
+            if alt in seen:
+                continue
         seen.add(int(fi))
         stats.anchors += 1
         t0 = int(frames[fi])
         nominal = t0 + hist_off
         fidx = _nearest(frames, nominal, tol_ns)
         fidx[-1] = fi
+        for k in range(fidx.shape[0] - 1):
+            if fidx[k] >= 0 and not gate.usable(int(fidx[k])):
+                fidx[k] = gate.nearest(frames, int(nominal[k]), tol_ns)
         hist_ns = np.where(fidx >= 0, frames[np.clip(fidx, 0, None)], nominal)
         hx, hy, hyaw, hok = ep.poses.interpolate(hist_ns, gap_s)
         hok &= fidx >= 0
@@ -240,9 +359,11 @@ def _xy(origin: Pose2D, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, ok: np.nd
     return [[float(a), float(b)] for a, b in zip(rx, ry, strict=True)], [float(v) for v in ryaw]
 
 
-def to_records(ep: Episode, split: str, items: Iterator[Window]) -> Iterator[dict]:
-    """Shard rows (schema `sample.point_goal.v1`), observations as the stored JPEG bytes."""
+def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate | None = None) -> Iterator[dict]:
+    """Shard rows (schema `sample.point_goal.v1`), observations as the stored JPEG bytes (of frames
+    `gate` admitted: the windows step checked them)."""
     m = ep.meta
+    gate = gate if gate is not None else FrameGate(ep, BuildStats())
     for w in items:
         hxy, hyaw = _xy(w.origin, w.hist_x, w.hist_y, w.hist_yaw, w.hist_ok)
         fxy, fyaw = _xy(w.origin, w.fut_x, w.fut_y, w.fut_yaw, w.fut_ok)
@@ -276,17 +397,22 @@ def to_records(ep: Episode, split: str, items: Iterator[Window]) -> Iterator[dic
             "image_height": m.camera.height,
         }
         for k, fi in enumerate(w.frame_idx):
-            rec[f"obs_jpeg_{k}"] = ep.frame_bytes(int(fi)) if fi >= 0 else b""
+            rec[f"obs_jpeg_{k}"] = gate.data(int(fi)) if fi >= 0 and gate.usable(int(fi)) else b""
         yield rec
 
 
 def build_samples(ep: Episode, spec: SampleSpec, split: str, stats: BuildStats | None = None) -> Iterator[dict]:
-    """All point-goal sample rows of one episode, in anchor order."""
+    """All point-goal sample rows of one episode, in anchor order.
+
+    Raises `EpisodeError` (after yielding nothing) when none of the frames checked is usable.
+    """
     stats = stats if stats is not None else BuildStats()
     if ep.frame_stamp_ns.shape[0] == 0:  # a trajectory without frames (odometry only): nothing to observe
         stats.dropped["episode_without_frames"] += 1
         return
-    chain = attach_tags(ep, spec, attach_goals(ep, spec, windows(ep, spec, stats)))
-    for rec in to_records(ep, split, chain):
+    gate = FrameGate(ep, stats, decode=spec.frame_check == "decode")
+    chain = attach_tags(ep, spec, attach_goals(ep, spec, windows(ep, spec, stats, gate)))
+    for rec in to_records(ep, split, chain, gate):
         stats.samples += 1
         yield rec
+    gate.check_any_usable()

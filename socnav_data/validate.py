@@ -10,8 +10,9 @@ o_t present at the origin, times in order, arrived flag, tags and goal distance 
 their episode), plausibility against the manifest's config (no step between consecutive present
 slots faster than `poses.max_speed_mps` and longer than `poses.jump_min_m`; goals no farther than
 `samples.goal_max_m`, or later than `samples.goal_max_s`, unless arrived), image columns (a present
-slot holds a JPEG that decodes at the row's size, a masked slot is empty), and each row's family/split against its file. Across files: duplicate keys,
-recordings in two splits, the manifest's file entries, config hash, kind and counts.
+slot holds a JPEG that decodes at the row's size, a masked slot is empty), and each row's family/split
+against its file. Across files: duplicate keys, recordings in two splits, the manifest's file entries,
+config hash, kind and counts.
 """
 
 from __future__ import annotations

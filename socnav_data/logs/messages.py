@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import UnknownMessageTypeError
 from ..io.bags import stamp_ns
 from ..io.images import ImageError, decode_jpeg, encode_jpeg, looks_like_jpeg, resize_rgb
+from ..io.jpeg import decode_rgb
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -92,6 +93,8 @@ def image_jpeg(msg: Any, msgtype: str, spec: ImageSpec, where: str | None = None
     A CompressedImage holding a JPEG is passed through byte for byte unless `spec` asks for a resize;
     PNG payloads and raw `Image` messages are decoded and encoded as JPEG. The payload's magic bytes
     decide, not the `format` string (drivers write `jpeg`, `jpg`, `rgb8; jpeg compressed bgr8`, ...).
+    A JPEG that is decoded (resize) is decoded strictly: damaged data is an `ImageError`, not an image
+    that libjpeg "recovered" with grey blocks and that would then be re-encoded as a valid JPEG.
     Raises `ImageError` for an undecodable payload, `UnknownMessageTypeError` for an unsupported encoding.
     """
     if msgtype == COMPRESSED:
@@ -106,7 +109,7 @@ def image_jpeg(msg: Any, msgtype: str, spec: ImageSpec, where: str | None = None
                 raise ImageError(where, "data", f"JPEG of {len(data)} bytes is truncated (no end marker)")
             if spec.passthrough:
                 return data, False
-            rgb = decode_jpeg(data, where)
+            rgb = decode_rgb(data, where=where)
         elif data[:8] == PNG_MAGIC:
             rgb = decode_jpeg(data, where)  # OpenCV decodes PNG as well
         else:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields, replace
 from functools import cache
 from pathlib import Path
 
+from ..episode import MAX_GAP_S
 from ..errors import ConfigError
 
 PRESETS_FILE = Path(__file__).with_name("presets.toml")
@@ -71,8 +72,10 @@ class LogPreset:
         if self.rate_hz < 0 or self.source_rate_hz < 0:
             raise bad("rate_hz", "rates must be >= 0")
         for name in ("pair_max_s", "max_gap_s", "image_gap_s", "max_speed_mps", "reverse_min_s", "stationary_min_s"):
-            if getattr(self, name) <= 0:
+            if not getattr(self, name) > 0:  # NaN too
                 raise bad(name, "must be > 0")
+        if not self.max_gap_s <= MAX_GAP_S:  # what an Episode may declare (episode.MAX_GAP_S)
+            raise bad("max_gap_s", f"must be <= {MAX_GAP_S:g} s")
         if self.image_width < 0 or self.image_height < 0:
             raise bad("image_width/image_height", "must be >= 0 (0 x 0 passes images through)")
         if not 1 <= self.jpeg_quality <= 100:

@@ -47,7 +47,8 @@ class BagSpec:
     reverse_for_s: float = 3.0
     odom_hole: tuple[float, float] | None = None  # (start_s, end_s) with no odometry
     jump_at_s: float | None = None  # odometry jumps 5 m sideways from here on
-    corrupt_frame: int | None = None  # index of a frame whose JPEG is cut in half
+    corrupt_frame: int | None = None  # index of a frame whose JPEG is damaged as `corrupt_kind` says
+    corrupt_kind: str = "truncate"  # see `damage_jpeg`
     frame_pool: int = 0  # > 0: render only this many distinct frames and cycle them (fast, large bags)
     extra_image_topic: str | None = None  # a second camera (makes discovery ambiguous)
     lidar_points: int = 0  # > 0: a /velodyne_points PointCloud2 at 10 Hz with this many points (16 B each)
@@ -179,7 +180,7 @@ def write_bag(path: Path, spec: BagSpec = BagSpec()) -> Path:
                 else:
                     data = encode_jpeg(rgb, quality=85)
                 if spec.corrupt_frame == i:
-                    data = data[: len(data) // 2]
+                    data = damage_jpeg(data, spec.corrupt_kind)
                 msg = T[COMPRESSED](header=h, format=("png" if spec.image == "png" else spec.jpeg_format),
                                     data=np.frombuffer(data, np.uint8))
             bw.write(c_img, rec_ns, msg)
@@ -190,6 +191,36 @@ def write_bag(path: Path, spec: BagSpec = BagSpec()) -> Path:
                 info = _camera_info(T, h, w.width, w.height, k, bw.kind == "ros1")
                 bw.write(c_info, rec_ns, info)
     return Path(path)
+
+
+DAMAGE_KINDS = ("truncate", "truncate_keep_eoi", "garble", "bad_header", "random", "empty")
+
+
+def damage_jpeg(data: bytes, kind: str = "truncate") -> bytes:
+    """A JPEG damaged the ways frames arrive damaged (deterministic):
+
+    truncate: cut in half (no end marker); truncate_keep_eoi: cut in half but the end marker put back
+    (markers and header intact); garble: 64 bytes of the entropy-coded data overwritten with stray
+    marker bytes (markers and header intact); bad_header: the frame-size segment (SOF) destroyed; random: start/end markers around
+    random bytes; empty: no bytes.
+    """
+    n = len(data)
+    if kind == "truncate":
+        return data[: n // 2]
+    if kind == "truncate_keep_eoi":
+        return data[: n // 2] + b"\xff\xd9"
+    if kind == "garble":  # stray marker bytes: detectable by decoding (random bytes may decode, to wrong pixels)
+        i = (n * 2) // 3
+        return data[:i] + b"\xff\xd0" * 32 + data[i + 64 :]
+    if kind == "bad_header":
+        k = data.find(b"\xff\xc0")
+        k = k if k >= 0 else data.find(b"\xff\xc2")
+        return data[:k] + b"\xff\xfe" + data[k + 2 : k + 4] + b"\x00" * 6 + data[k + 10 :]  # SOF -> a comment
+    if kind == "random":
+        return b"\xff\xd8" + np.random.default_rng(n).integers(0, 256, n, dtype=np.uint8).tobytes() + b"\xff\xd9"
+    if kind == "empty":
+        return b""
+    raise ValueError(f"unknown damage kind '{kind}'; known: {', '.join(DAMAGE_KINDS)}")
 
 
 def _raw_image(T, header, rgb: np.ndarray, enc: str):
