@@ -60,7 +60,9 @@ def cmd_convert_logs(args: argparse.Namespace) -> int:
     from pipelines import convert_logs
     from socnav_data.logs.presets import presets
 
-    cfg = apply_overrides(_preset(presets(), args.preset), args.set)
+    cfg, keys = overrides(_preset(presets(), args.preset), args.set)
+    if keys & {"pose_topics", "image_topics"} and "discover_topics" not in keys:
+        cfg = dataclasses.replace(cfg, discover_topics=False)  # topics named by the user are strict
     if args.show_config:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0

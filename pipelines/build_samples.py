@@ -236,6 +236,10 @@ NO_SAMPLE_HINTS = {
     "pose_jump": "every sample spans a pose jump: check the poses, or raise poses.max_speed_mps",
     "zero_motion": "the Episodes never move",
     "bad_episode": "the Episode folders are malformed: see the skipped items (-v)",
+    "bad_frame": "frames are damaged or not JPEG: convert the source again",
+    "frame_size_mismatch": "frames differ in size from episode.json's camera",
+    "frame_outside_episode": "frames are symlinks leading out of the Episode folder: copy the files in",
+    "anchor_frame_refused": "the frames at the anchors were refused (see bad_frame and friends)",
 }
 
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError, EpisodeError, InterpolationError
+from .errors import ConfigError, EpisodeError, FrameError, FrameOutsideError, FrameSizeError, InterpolationError
 from .geometry import NS_PER_S, Pose2D, cumulative_path_m, interpolate_se2
 from .io.images import ImageError, check_jpeg
 from .manifest import read_json_record
@@ -38,25 +38,6 @@ POSE_ARRAYS = ("stamp_ns", "x_m", "y_m", "yaw_rad")
 MAX_GAP_S = 3600.0  # the longest pose hole an Episode may declare interpolable (an hour: already no trajectory)
 MAX_IMAGE_SIDE = 65535  # JPEG's own limit on a side
 INT64_MAX = 2**63 - 1
-
-
-class FrameError(EpisodeError):
-    """A frame of an Episode cannot be used: unreadable, not a JPEG, truncated or corrupt."""
-
-    code = "bad_frame"
-
-
-class FrameSizeError(FrameError):
-    """A frame's size (from its JPEG header) is not the Episode camera's width x height."""
-
-    code = "frame_size_mismatch"
-    size: tuple[int, int] | None = None  # the frame's (width, height), where known
-
-
-class FrameOutsideError(FrameError):
-    """A frame path resolves outside its Episode folder (a symlink out of it): its bytes are not read."""
-
-    code = "frame_outside_episode"
 
 
 @dataclass(frozen=True)

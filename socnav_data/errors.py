@@ -71,6 +71,25 @@ class EpisodeError(SocnavError):
     code = "bad_episode"
 
 
+class FrameError(EpisodeError):
+    """A frame of an Episode cannot be used: unreadable, not a JPEG, truncated or corrupt."""
+
+    code = "bad_frame"
+
+
+class FrameSizeError(FrameError):
+    """A frame's size (from its JPEG header) is not the Episode camera's width x height."""
+
+    code = "frame_size_mismatch"
+    size: tuple[int, int] | None = None  # the frame's (width, height), where known
+
+
+class FrameOutsideError(FrameError):
+    """A frame path resolves outside its Episode folder (a symlink out of it): its bytes are not read."""
+
+    code = "frame_outside_episode"
+
+
 class InterpolationError(SocnavError):
     """A pose was asked for at a time the pose track cannot answer (gap or outside its span)."""
 

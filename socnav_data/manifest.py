@@ -45,12 +45,26 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
 
 
 def tree_digest(root: Path) -> str:
-    """sha256 over the relative names and contents of every file under `root` (sorted)."""
+    """sha256 over the relative names and contents of every file under `root` (sorted).
+
+    A symbolic link counts by its target's name, never its content, and is not followed: what it
+    points to lies outside what the digest vouches for (and a link out of the tree is a separate
+    refusal, e.g. `Episode.frame_bytes`).
+    """
     h = hashlib.sha256()
     root = Path(root)
-    for p in sorted(q for q in root.rglob("*") if q.is_file()):
-        h.update(p.relative_to(root).as_posix().encode() + b"\x00")
-        h.update(sha256_file(p).encode())
+    entries: list[tuple[Path, bool]] = []
+    for dirpath, dirnames, filenames in os.walk(root):  # followlinks=False: linked folders are not entered
+        here = Path(dirpath)
+        entries += [(here / n, True) for n in dirnames if (here / n).is_symlink()]
+        entries += [(here / n, (here / n).is_symlink()) for n in filenames]
+    for p, link in sorted(entries):
+        if link:
+            h.update(p.relative_to(root).as_posix().encode() + b"\x00")
+            h.update(f"symlink:{os.readlink(p)}".encode())
+        elif p.is_file():
+            h.update(p.relative_to(root).as_posix().encode() + b"\x00")
+            h.update(sha256_file(p).encode())
     return h.hexdigest()
 
 

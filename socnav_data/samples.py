@@ -24,11 +24,14 @@ import hashlib
 from collections import Counter, OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Annotated, Literal
 
 import numpy as np
+from annotated_types import Interval
 
-from .episode import Episode, FrameError, FrameSizeError
-from .errors import ConfigError, EpisodeError
+from .config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt, Seed, Share
+from .episode import MAX_GAP_S, Episode
+from .errors import ConfigError, EpisodeError, FrameError, FrameSizeError
 from .geometry import NS_PER_S, Pose2D, stationary_spans, to_robot_frame, wrap_angle
 
 SAMPLE_SCHEMA = "sample.point_goal.v1"
@@ -41,32 +44,32 @@ FRAME_CHECKS = ("decode", "header")
 class SampleSpec:
     """How samples are cut from an episode. Defaults follow the paper and CityWalker."""
 
-    sample_rate_hz: float = 1.0  # anchors per second of episode time
-    history: int = 5  # n: past observations besides o_t
-    future: int = 5  # m: future waypoints
-    step_s: float = 1.0  # spacing of history observations and future waypoints
-    frame_tolerance_s: float = 0.25  # a history frame must lie this close to its nominal time
-    max_pose_gap_s: float | None = None  # None: the episode's own max_gap_s
-    min_future: int = 1  # anchors with fewer valid future waypoints are dropped (counted)
+    sample_rate_hz: PositiveFloat = 1.0  # anchors per second of episode time
+    history: NonNegativeInt = 5  # n: past observations besides o_t
+    future: PositiveInt = 5  # m: future waypoints
+    step_s: PositiveFloat = 1.0  # spacing of history observations and future waypoints
+    frame_tolerance_s: Annotated[float, Interval(ge=0, le=MAX_GAP_S)] = 0.25  # a history frame this close to its time
+    max_pose_gap_s: Annotated[float, Interval(gt=0, le=MAX_GAP_S)] | None = None  # None: the episode's own max_gap_s
+    min_future: PositiveInt = 1  # anchors with fewer valid future waypoints are dropped (counted)
     # Goal policy: "path_distance" draws the goal's path distance from [goal_min_m, goal_max_m];
     # "time_ahead" draws its time from [t + goal_min_s, t + goal_max_s] (CityWalker: the next 50 poses
     # at 1 Hz).
-    goal_policy: str = "path_distance"
-    goal_min_m: float = 5.0
-    goal_max_m: float = 50.0
-    goal_min_s: float = 5.0
-    goal_max_s: float = 50.0
-    arrived_share: float = 0.1  # share of goals placed within the future horizon
-    turn_threshold_rad: float = 0.5  # heading change over the horizon that tags a sample `turning`
+    goal_policy: Literal["path_distance", "time_ahead"] = "path_distance"
+    goal_min_m: NonNegativeFloat = 5.0
+    goal_max_m: NonNegativeFloat = 50.0
+    goal_min_s: NonNegativeFloat = 5.0
+    goal_max_s: NonNegativeFloat = 50.0
+    arrived_share: Share = 0.1  # share of goals placed within the future horizon
+    turn_threshold_rad: NonNegativeFloat = 0.5  # heading change over the horizon that tags a sample `turning`
     # Episodes whose converter tagged no stationary spans get them detected from the poses:
-    stationary_max_speed_mps: float = 0.1
-    stationary_min_s: float = 1.0
-    seed: int = 0
+    stationary_max_speed_mps: NonNegativeFloat = 0.1
+    stationary_min_s: NonNegativeFloat = 1.0
+    seed: Seed = 0
     # How each frame a sample uses is checked (`FrameGate`): "decode" also decodes it strictly (at 1/8
     # scale), as the validator does, so that damage inside the JPEG data never reaches a shard; "header"
     # checks markers and header size only. Measured (build-samples stage, 2 cores): "decode" +4 % for
     # 224x160 frames, +34 % for noisy 1280x720 ones (135 KB); "header" no measurable cost.
-    frame_check: str = "decode"
+    frame_check: Literal["decode", "header"] = "decode"
 
     def __post_init__(self) -> None:
         if self.frame_check not in FRAME_CHECKS:

@@ -285,9 +285,14 @@ def test_multi_input_run_isolates_failures(tmp_path, spot_bag):
 def test_cli_convert_logs(tmp_path, spot_bag, capsys):
     assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "out"), "--preset", "scand_spot", "-q"]) == 0
     assert "convert_logs: inputs=1 episodes=1" in capsys.readouterr().out
-    # Listed topics absent: discovery by type finds the only camera.
+    # Topics asked for by name and absent: an error naming them (issue 10: not a silent fallback) ...
     assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o2"), "--set", "image_topics=/nope/compressed,/cam",
-                 "-q"]) == 0
+                 "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "none of the requested image topics (/nope/compressed, /cam)" in err and "discover_topics=true" in err
+    # ... unless discovery is asked for too: it finds the only camera.
+    assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o2"), "--set", "image_topics=/nope/compressed,/cam",
+                 "--set", "discover_topics=true", "-q"]) == 0
     capsys.readouterr()
     assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o3"), "--preset", "nope"]) == ConfigError.exit_code
     assert "unknown preset 'nope'" in capsys.readouterr().err

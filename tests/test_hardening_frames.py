@@ -25,8 +25,8 @@ import pytest
 
 from pipelines import build_samples, convert_logs
 from socnav_data.engine import run_items
-from socnav_data.episode import FrameOutsideError, read_episode
-from socnav_data.errors import EpisodeError
+from socnav_data.episode import read_episode
+from socnav_data.errors import EpisodeError, FrameOutsideError
 from socnav_data.io.images import ImageError, check_jpeg, decode_jpeg, encode_jpeg, encode_png
 from socnav_data.logs.presets import presets
 from socnav_data.logs.synthetic_logs import BagSpec, damage_jpeg, write_bag

@@ -154,3 +154,21 @@ def test_zero_samples_from_short_and_millisecond_episodes(tmp_path, episodes_dir
     with pytest.raises(NoSamplesError) as info:
         build_samples.run(SMALL, [short], tmp_path / "ds2", progress=False)
     assert "short_future" in str(info.value) and "shorter than the future horizon" in str(info.value)
+
+
+def test_tree_digest_names_symlinks_and_never_reads_through_them(tmp_path):
+    from socnav_data.manifest import tree_digest
+
+    outside = tmp_path / "outside.jpg"
+    outside.write_bytes(b"secret one")
+    tree = tmp_path / "tree"
+    (tree / "frames").mkdir(parents=True)
+    (tree / "a.txt").write_text("a")
+    (tree / "frames" / "000000.jpg").symlink_to(outside)
+    (tree / "linked_dir").symlink_to(tmp_path)  # a folder link is not entered (no loop, nothing outside read)
+    first = tree_digest(tree)
+    outside.write_bytes(b"secret two")
+    assert tree_digest(tree) == first
+    (tree / "frames" / "000000.jpg").unlink()
+    (tree / "frames" / "000000.jpg").symlink_to(tmp_path / "elsewhere.jpg")
+    assert tree_digest(tree) != first

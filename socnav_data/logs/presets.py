@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields, replace
 from functools import cache
 from pathlib import Path
 
+from ..config import NonNegativeFloat, PositiveFloat
 from ..episode import MAX_GAP_S
 from ..errors import ConfigError
 
@@ -28,6 +29,9 @@ class LogPreset:
     # Topics, tried in order (empty: discover by message type).
     pose_topics: tuple[str, ...] = ()
     image_topics: tuple[str, ...] = ()
+    # When none of the listed topics is in a log: discover one by message type (the preset's lists name
+    # each dataset's usual topics). Topics a user asks for with --set are strict: the CLI turns this off.
+    discover_topics: bool = True
     pose_source: str = "auto"  # auto: a pose topic if there is one, else the TF chain; topic; tf
     tf_parent: str = "odom"
     tf_children: tuple[str, ...] = ("base_link", "base_footprint")
@@ -35,23 +39,23 @@ class LogPreset:
     camera_model: str = "pinhole"
     # Time.
     time_source: str = "header"  # header stamps; "record" uses bag receive time (also the automatic fallback)
-    rate_hz: float = 4.0  # frames kept per second (the nearest image to each tick); 0 keeps every image
-    pair_max_s: float = 0.1  # an image whose nearest pose is further away in time is dropped
-    source_rate_hz: float = 0.0  # HDF5 / teleop logs without stamps: their nominal step rate
+    rate_hz: NonNegativeFloat = 4.0  # frames kept per second (the nearest image to each tick); 0 keeps every image
+    pair_max_s: PositiveFloat = 0.1  # an image whose nearest pose is further away in time is dropped
+    source_rate_hz: NonNegativeFloat = 0.0  # HDF5 / teleop logs without stamps: their nominal step rate
     # Splitting and filtering.
-    max_gap_s: float = 0.5  # a longer hole in the poses ends a segment
-    image_gap_s: float = 1.0  # a longer hole between kept images ends a segment
-    max_speed_mps: float = 5.0  # a faster step between consecutive poses is a pose jump: split there
-    jump_min_m: float = 0.3  # ... if it is also at least this long (ignores jitter at high pose rates)
-    reverse_speed_mps: float = 0.15  # backing up faster than this ...
-    reverse_min_s: float = 1.5  # ... for this long is sustained reversing: dropped, segments split around it
-    stationary_speed_mps: float = 0.1  # slower than this for stationary_min_s: tagged `stationary` (kept)
-    stationary_min_s: float = 1.0
-    min_segment_s: float = 5.0  # shorter segments are dropped (counted)
-    min_segment_m: float = 1.0  # segments that travel less are dropped (counted)
-    zero_motion_m: float = 0.5  # a recording whose whole path is shorter fails with zero_motion
-    collision_before_s: float = 2.0  # RECON: dropped window around each collision flag
-    collision_after_s: float = 1.0
+    max_gap_s: PositiveFloat = 0.5  # a longer hole in the poses ends a segment
+    image_gap_s: PositiveFloat = 1.0  # a longer hole between kept images ends a segment
+    max_speed_mps: PositiveFloat = 5.0  # a faster step between consecutive poses is a pose jump: split there
+    jump_min_m: NonNegativeFloat = 0.3  # ... if it is also at least this long (ignores jitter at high pose rates)
+    reverse_speed_mps: NonNegativeFloat = 0.15  # backing up faster than this ...
+    reverse_min_s: PositiveFloat = 1.5  # ... for this long is sustained reversing: dropped, segments split around it
+    stationary_speed_mps: NonNegativeFloat = 0.1  # slower than this for stationary_min_s: tagged `stationary` (kept)
+    stationary_min_s: PositiveFloat = 1.0
+    min_segment_s: NonNegativeFloat = 5.0  # shorter segments are dropped (counted)
+    min_segment_m: NonNegativeFloat = 1.0  # segments that travel less are dropped (counted)
+    zero_motion_m: NonNegativeFloat = 0.5  # a recording whose whole path is shorter fails with zero_motion
+    collision_before_s: NonNegativeFloat = 2.0  # RECON: dropped window around each collision flag
+    collision_after_s: NonNegativeFloat = 1.0
     yaw_offset_rad: float = 0.0  # added to every yaw (cameras mounted sideways, odometry frames rotated)
     # Images: 0 x 0 passes JPEG bytes through untouched; a size decodes, crops to aspect, resizes, encodes.
     image_width: int = 0

@@ -52,11 +52,14 @@ def _listing(topics: dict[str, TopicInfo]) -> str:
     return "; ".join(f"{t.name} ({t.msgtype}, {t.count})" for t in topics.values()) or "no topics"
 
 
-def pick_topic(log: LogReader, role: str, listed: tuple[str, ...], types: tuple[str, ...]) -> str | None:
-    """The first listed topic present with messages, else the only one of the best-ranked type, else None.
+def pick_topic(log: LogReader, role: str, listed: tuple[str, ...], types: tuple[str, ...],
+               discover: bool = True) -> str | None:
+    """The first listed topic present with messages, else (with `discover`) the only one of the
+    best-ranked type, else None.
 
-    Raises `MissingTopicError` when discovery finds several equally good candidates (naming them), and
-    `UnknownMessageTypeError` when a listed topic exists with a type the converter cannot read.
+    Raises `MissingTopicError` when discovery finds several equally good candidates (naming them), or
+    when topics were listed without `discover` and none is in the log; `UnknownMessageTypeError` when a
+    listed topic exists with a type the converter cannot read.
     """
     for name in listed:
         info = log.topics.get(name)
@@ -65,6 +68,10 @@ def pick_topic(log: LogReader, role: str, listed: tuple[str, ...], types: tuple[
                 raise UnknownMessageTypeError(log.path, name, f"{role} topic has type {info.msgtype}",
                                               f"{role} topics must be one of {', '.join(types)}")
             return name
+    if listed and not discover:  # asked for by name: another topic is not what the user meant
+        raise MissingTopicError(log.path, role, f"none of the requested {role} topics ({', '.join(listed)}) has "
+                                f"messages; the log holds: {_listing(log.topics)}",
+                                f"set {role}_topics to one of those, or --set discover_topics=true to fall back to discovery")
     for msgtype in types:
         cands = [t.name for t in log.topics.values() if t.msgtype == msgtype and t.count > 0
                  and "depth" not in t.name.lower()]
@@ -90,7 +97,7 @@ def choose_streams(log: LogReader, cfg: LogPreset) -> dict[str, Any]:
     """Which topics play which role: {'pose': topic | None, 'tf': bool, 'image': topic | None, 'camera_info': ...}."""
     roles: dict[str, Any] = {"pose": None, "tf": False, "image": None, "camera_info": None}
     if cfg.pose_source in ("auto", "topic"):
-        roles["pose"] = pick_topic(log, "pose", cfg.pose_topics, POSE_TYPES)
+        roles["pose"] = pick_topic(log, "pose", cfg.pose_topics, POSE_TYPES, cfg.discover_topics)
     if roles["pose"] is None and cfg.pose_source in ("auto", "tf"):
         if log.topics.get("/tf") is not None and log.topics["/tf"].msgtype == TF and log.topics["/tf"].count > 0:
             roles["tf"] = True
@@ -98,7 +105,7 @@ def choose_streams(log: LogReader, cfg: LogPreset) -> dict[str, Any]:
         listed = f" (listed: {', '.join(cfg.pose_topics)})" if cfg.pose_topics else ""
         raise MissingTopicError(log.path, "pose", f"no pose topic{listed} and no /tf; the log holds: {_listing(log.topics)}",
                                 "set pose_topics to one of them, or convert a log with odometry")
-    roles["image"] = pick_topic(log, "image", cfg.image_topics, IMAGE_TYPES)
+    roles["image"] = pick_topic(log, "image", cfg.image_topics, IMAGE_TYPES, cfg.discover_topics)
     # Roles filled by discovery although the preset listed topics: recorded, so nobody is surprised later.
     roles["discovered"] = sorted(r for r, listed in (("pose", cfg.pose_topics), ("image", cfg.image_topics))
                                  if listed and roles[r] is not None and roles[r] not in listed)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import NS_PER_S
+from ..geometry import NS_PER_S, pose_jumps
 from .presets import LogPreset
 
 FORWARD_WINDOW_S = 0.5  # displacement window for the forward speed (robust to pose jitter at high rates)
@@ -74,9 +74,8 @@ def split_poses(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
             seg.splits[reason] += len(runs(newly))
         keep &= ~m
     dt_s = np.diff(t_ns) / NS_PER_S
-    step = np.hypot(np.diff(x), np.diff(y))
     gap = dt_s > cfg.max_gap_s
-    jump = (step > cfg.jump_min_m) & (step > cfg.max_speed_mps * dt_s)
+    jump = pose_jumps(t_ns, x, y, cfg.max_speed_mps, cfg.jump_min_m)  # the rule build-samples applies too
     seg.splits["gap"] += int((gap & keep[:-1] & keep[1:]).sum())
     seg.splits["pose_jump"] += int((jump & ~gap & keep[:-1] & keep[1:]).sum())
     cut = gap | jump | ~keep[:-1] | ~keep[1:]
