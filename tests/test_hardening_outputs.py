@@ -201,3 +201,41 @@ def test_lock_is_exclusive_within_one_process_too(tmp_path):
                 pass
     with OutputLock(out):  # released: taken again
         pass
+
+
+def _stage_calls(tmp_path: Path, episodes_dir: Path):
+    """Each stage's run() on a small input of its own kind, into `out`."""
+    from pipelines import extract_frames, plan_trajectories, reconstruct_sfm
+    from socnav_data.sim.synthetic import CitySpec, write_city
+
+    logs = _logs_copy(tmp_path)
+    city_yaml, city_net = write_city(tmp_path / "maps", "city", CitySpec())
+    return {
+        "build_samples": lambda out: build_samples.run(SMALL, [episodes_dir], out, progress=False),
+        "convert_logs": lambda out: convert_logs.run(presets()["scand_spot"], [logs / "a.bag"], out, progress=False),
+        "plan_trajectories": lambda out: plan_trajectories.run(plan_trajectories.PRESETS["small"], city_yaml, city_net, out),
+        "extract_frames": lambda out: extract_frames.run(extract_frames.PRESETS["default"], [logs], out, progress=False),
+        "reconstruct_sfm": lambda out: reconstruct_sfm.run(reconstruct_sfm.PRESETS["default"], [logs], out, progress=False),
+    }
+
+
+def test_every_stage_takes_the_lock_before_any_work(tmp_path, episodes_dir):
+    """Concurrent convert-logs into one folder crashed with tracebacks: every stage is guarded alike."""
+    for name, call in _stage_calls(tmp_path, episodes_dir).items():
+        out = tmp_path / f"out_{name}"
+        with OutputLock(out):
+            with pytest.raises(OutputLockedError, match="another run is writing this output"):
+                call(out)
+        assert not out.exists(), name
+
+
+def test_an_internal_error_is_not_offered_as_a_retry(capsys):
+    from cli.main import _report_skips
+    from pipelines._stage import StageResult
+
+    skipped = [{"item": "walk_a0", "code": "unexpected_error", "reason": "walk_a0: KeyError: 'x'"},
+               {"item": "walk_b0", "code": "worker_died", "reason": "walk_b0: the worker process died"}]
+    _report_skips(StageResult("build_samples", Path("o"), False, manifest={"skipped": skipped}))
+    err = capsys.readouterr().err
+    assert "1 item(s) failed for reasons that may pass on a retry (walk_b0" in err
+    assert "internal error (walk_a0): this is a bug in socnav" in err
