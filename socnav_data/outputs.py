@@ -97,10 +97,14 @@ def _within(inner: Path, outer: Path) -> bool:
 
 
 def check_location(out_dir: Path, inputs: Iterable[Path]) -> None:
-    """Refuse an output that is, holds or lies inside an input (paths compared after resolving links).
+    """Refuse an output that is, holds or lies inside an input (paths compared after resolving links),
+    or that is itself a symbolic link.
 
     Raises `UnsafeOutputError`; `overwrite` never lifts it.
     """
+    if Path(out_dir).is_symlink():  # replacing it would replace the link, not what it points to
+        raise UnsafeOutputError(out_dir, None, f"is a symbolic link (to {os.readlink(out_dir)})",
+                                "pass the folder it points to as --out")
     out = Path(out_dir).resolve()
     for inp in inputs:
         src = Path(inp).resolve()

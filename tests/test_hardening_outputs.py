@@ -148,8 +148,10 @@ def test_overwrite_never_deletes_inputs(tmp_path, episodes_dir, capsys):
     shutil.copytree(episodes_dir, eps)
     (tmp_path / "eps_link").symlink_to(eps)
     ep_before = _tree(eps)
-    with pytest.raises(UnsafeOutputError, match="is the input"):
+    with pytest.raises(UnsafeOutputError, match="is a symbolic link"):
         build_samples.run(SMALL, [eps], tmp_path / "eps_link", overwrite=True, progress=False)
+    with pytest.raises(UnsafeOutputError, match="is the input"):
+        build_samples.run(SMALL, [tmp_path / "eps_link"], eps, overwrite=True, progress=False)
     with pytest.raises(UnsafeOutputError, match="holds the input"):
         build_samples.run(SMALL, [eps / "walk_a0"], eps, overwrite=True, progress=False)
     assert _tree(eps) == ep_before
