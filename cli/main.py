@@ -61,8 +61,9 @@ def cmd_convert_logs(args: argparse.Namespace) -> int:
     from socnav_data.logs.presets import presets
 
     cfg, keys = overrides(_preset(presets(), args.preset), args.set)
-    if keys & {"pose_topics", "image_topics"} and "discover_topics" not in keys:
-        cfg = dataclasses.replace(cfg, discover_topics=False)  # topics named by the user are strict
+    for role in ("pose", "image"):  # topics the user names are strict (the preset's own lists are not)
+        if f"{role}_topics" in keys and f"discover_{role}_topics" not in keys:
+            cfg = dataclasses.replace(cfg, **{f"discover_{role}_topics": False})
     if args.show_config:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
@@ -365,6 +366,10 @@ def main(argv: list[str] | None = None) -> int:
     except SocnavError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:  # the file system said no (read-only, full, permissions): not a bug of ours
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc} (check the path, its permissions and free space)", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted: rerun the same command to finish the job", file=sys.stderr)
         return 130

@@ -19,7 +19,7 @@ from typing import Any
 
 from socnav_data.errors import OutputExistsError, SocnavError, UnsafeOutputError
 from socnav_data.manifest import MANIFEST_NAME, canonical_json, config_dict, read_manifest, sha256_text
-from socnav_data.outputs import OutputLock, check_location, file_problems
+from socnav_data.outputs import OutputLock, check_location, file_problems, foreign_entries
 
 log = logging.getLogger(__name__)
 
@@ -91,8 +91,20 @@ def existing_output(out_dir: Path, cfg_hash: str, digest: str, overwrite: bool, 
 
 
 def commit_output(staging: Path, out_dir: Path) -> None:
-    """Move a finished staging folder into place (replacing an old output)."""
+    """Move a finished staging folder into place, replacing an old output of the same stage.
+
+    Raises `UnsafeOutputError` (the finished run stays in the staging folder) when the old folder holds
+    files its stage did not write, such as notes a user put there: they would be deleted.
+    """
     if out_dir.exists():
+        try:
+            listed = [f["path"] for f in read_manifest(out_dir)["files"]]
+        except SocnavError:
+            listed = []  # an empty folder (a foreign one never gets here: existing_output refused it)
+        if foreign := foreign_entries(out_dir, staging, listed):
+            raise UnsafeOutputError(out_dir, None, f"holds {len(foreign)} file(s) its stage did not write "
+                                    f"({', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}): not replacing it",
+                                    f"move them out of {out_dir} and rerun (the finished run waits in {staging})")
         trash = out_dir.parent / f".{out_dir.name}.old"
         if trash.exists():
             shutil.rmtree(trash)

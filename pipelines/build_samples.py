@@ -93,7 +93,8 @@ def _build_unit(unit: _Unit) -> dict[str, Any]:
     tags: Counter[str] = Counter()
 
     def rows():
-        for rec in drop_across_jumps(build_samples(ep, unit.spec, unit.split, stats), jumps, stats.dropped):
+        for rec in drop_across_jumps(build_samples(ep, unit.spec, unit.split, stats), jumps, unit.checks,
+                                     stats.dropped):
             tags.update(rec["tags"])
             yield rec
 

@@ -46,6 +46,7 @@ from socnav_data.manifest import (
     write_json_atomic,
     write_manifest,
 )
+from socnav_data.outputs import entry_size
 from socnav_data.plots import trajectory_sheet
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
@@ -368,7 +369,7 @@ def _collect(infos: dict[str, dict[str, Any]], units_dir: Path, staging: Path) -
         for e in infos[key]["episodes"]:
             dest = staging / e["id"]
             (units_dir / infos[key]["unit"] / e["id"]).rename(dest)
-            size = sum(p.stat().st_size for p in dest.rglob("*") if p.is_file())
+            size = entry_size(dest)
             files.append({"path": e["id"], "sha256": tree_digest(dest), "bytes": size, "samples": e["frames"]})
     return files
 

@@ -29,6 +29,7 @@ from socnav_data.errors import SocnavError, VideoError
 from socnav_data.io import video as vio
 from socnav_data.io.images import encode_jpeg
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, tree_digest, write_json_atomic, write_manifest
+from socnav_data.outputs import entry_size
 from socnav_data.schemas import check_record
 from socnav_data.video.frames import FrameSpec, chunks, select
 
@@ -196,7 +197,7 @@ def _run(cfg: FrameSpec, inputs: list[Path], out_dir: Path, overwrite: bool, wor
         if stale.name not in infos:
             shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
     files = [{"path": vid, "sha256": tree_digest(staging / vid),
-              "bytes": sum(p.stat().st_size for p in (staging / vid).rglob("*") if p.is_file()), "samples": infos[vid]["kept"]}
+              "bytes": entry_size(staging / vid), "samples": infos[vid]["kept"]}
              for vid in sorted(infos)]
     totals: Counter[str] = Counter()
     for i in infos.values():

@@ -44,6 +44,7 @@ from socnav_data.episode import Camera, EpisodeMeta, PoseTrack, ScaleCheck, Scal
 from socnav_data.errors import ConfigError, QualityCheckError, ScaleDisagreementError, SocnavError
 from socnav_data.io.colmap import CAMERA_PARAMS, Model, SfmError, SfmOptions
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, tree_digest, write_manifest
+from socnav_data.outputs import entry_size
 from socnav_data.plots import trajectory_sheet
 from socnav_data.video.backend import BACKENDS, Attempt, Reconstructor, get_backend
 from socnav_data.video.quality import Failure, QualitySpec, check_model
@@ -516,7 +517,7 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, depth_dir: Path | None,
                 shutil.rmtree(dest)
             (units / vid / e["id"]).rename(dest)
             files.append({"path": e["id"], "sha256": tree_digest(dest),
-                          "bytes": sum(p.stat().st_size for p in dest.rglob("*") if p.is_file()), "samples": e["frames"]})
+                          "bytes": entry_size(dest), "samples": e["frames"]})
     shutil.rmtree(units)
     # The picture to check a reconstruction at a glance: each video's segments top-down (each segment in its
     # own frame: origin at its first camera), stops circled.

@@ -96,6 +96,9 @@ def _set(tree: dict[str, Any], cls: type, path: list[str], text: str, key: str, 
             sub = ", ".join(f"{key}.{f.name}" for f in dataclasses.fields(inner))
             problems.append((key, f"is a section, not a value; set one of its fields: {sub}"))
             return
+        if tree[path[0]] is None:  # an optional section this preset leaves off
+            problems.append((key, f"'{path[0]}' is off (none) in this preset: pick a preset that has it"))
+            return
         _set(tree[path[0]], inner, path[1:], text, key, problems)
         return
     if len(path) > 1:
@@ -114,14 +117,17 @@ def _where(loc: tuple[Any, ...]) -> str:
     return out
 
 
-def _non_finite(value: Any, where: str) -> list[tuple[str, str]]:
+def non_finite(value: Any, where: str = "") -> list[tuple[str, str]]:
+    """(field, reason) of every NaN or infinity in a value: a float, a dataclass, a dict or a list/tuple
+    of them, the field named as a dotted path (`scale.walking_speed_mps[0]`)."""
     if isinstance(value, float) and not math.isfinite(value):
         return [(where, f"{value} is not a finite number")]
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return [p for f in dataclasses.fields(value)
-                for p in _non_finite(getattr(value, f.name), f"{where}.{f.name}" if where else f.name)]
+        value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return [p for k, v in value.items() for p in non_finite(v, f"{where}.{k}" if where else str(k))]
     if isinstance(value, (tuple, list)):
-        return [p for i, v in enumerate(value) for p in _non_finite(v, f"{where}[{i}]")]
+        return [p for i, v in enumerate(value) for p in non_finite(v, f"{where}[{i}]")]
     return []
 
 
@@ -140,7 +146,7 @@ def check_config(cls: type[T], tree: dict[str, Any]) -> T:
             shown = f" (got {got!r})" if not isinstance(got, (dict, list, tuple)) else ""
             problems.append((_where(err["loc"]), f"{err['msg']}{shown}"))
         raise problem_error(problems) from None
-    raise_problems(_non_finite(cfg, ""))
+    raise_problems(non_finite(cfg))
     return cfg
 
 

@@ -25,9 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from .config import non_finite
 from .errors import ConfigError, EpisodeError, FrameError, FrameOutsideError, FrameSizeError, InterpolationError
 from .geometry import NS_PER_S, Pose2D, cumulative_path_m, interpolate_se2
-from .io.images import ImageError, check_jpeg
+from .io.images import ImageError
+from .io.jpeg import check_jpeg
 from .manifest import read_json_record
 from .schemas import check_record
 
@@ -162,18 +164,6 @@ def _field_names(cls: type) -> set[str]:
     return {f.name for f in fields(cls)}
 
 
-def _non_finite(value: Any, where: str, out: list[tuple[str, str]]) -> None:
-    """Collect every NaN/Infinity in a JSON value (Python's json reads them; JSON Schema lets them by)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        out.append((where, f"{value} is not a finite number"))
-    elif isinstance(value, dict):
-        for k, v in value.items():
-            _non_finite(v, f"{where}.{k}" if where else str(k), out)
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _non_finite(v, f"{where}[{i}]", out)
-
-
 def record_problems(rec: dict[str, Any]) -> list[tuple[str, str]]:
     """(field, reason) of everything wrong in a schema-valid episode.json record that the schema misses.
 
@@ -185,8 +175,8 @@ def record_problems(rec: dict[str, Any]) -> list[tuple[str, str]]:
     out: list[tuple[str, str]] = []
     # The numbers the library computes with (free-form `extra`, `filters`, `source`, `scale.details` aside).
     for name in ("camera", "poses", "tags"):
-        _non_finite(rec[name], name, out)
-    _non_finite({k: v for k, v in rec["scale"].items() if k != "details"}, "scale", out)
+        out += non_finite(rec[name], name)
+    out += non_finite({k: v for k, v in rec["scale"].items() if k != "details"}, "scale")
     for name, value, cls in [("camera", rec["camera"], Camera)] + [
         (f"scale.checks[{i}]", c, ScaleCheck) for i, c in enumerate(rec["scale"].get("checks", []))
     ] + [(f"tags[{i}]", t, TagSpan) for i, t in enumerate(rec["tags"])]:
@@ -370,36 +360,47 @@ def write_episode(
     out_dir = Path(out_dir)
     if out_dir.exists() and not overwrite:
         raise EpisodeError(out_dir, None, "exists already, not overwriting", "pass overwrite=True")
-    tmp = out_dir.with_name(f".{out_dir.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / "frames").mkdir(parents=True)
     arrays = {n: np.asarray(getattr(poses, n)) for n in POSE_ARRAYS}
     if poses.frame_index is not None:
         arrays["frame_index"] = np.asarray(poses.frame_index, dtype=np.int64)
     _check_pose_arrays(out_dir / "poses.npz", arrays)
-    stamps: list[int] = []
-    for i, (stamp, data) in enumerate(frames):
-        if stamps and stamp <= stamps[-1]:
-            raise EpisodeError(out_dir, f"frames[{i}].stamp_ns", f"{stamp} not after previous {stamps[-1]}")
-        dest = tmp / "frames" / f"{i:06d}.jpg"
-        if isinstance(data, Path):
-            os.replace(data, dest)
-        else:
-            dest.write_bytes(data)
-        stamps.append(int(stamp))
-    if stamps and (meta.camera.width < 1 or meta.camera.height < 1):
-        raise EpisodeError(out_dir / "episode.json", "camera", "an Episode with frames needs the image width and height")
-    rec = meta.to_json(pose_count=len(poses), frame_count=len(stamps))
-    check_record(EPISODE_SCHEMA, rec, out_dir / "episode.json")
-    raise_record_problems(out_dir / "episode.json", rec)
-    _save_npz(tmp / "poses.npz", arrays)
-    _save_npz(tmp / "frames.npz", {"stamp_ns": np.asarray(stamps, dtype=np.int64)})
-    (tmp / "episode.json").write_text(json.dumps(rec, indent=1, sort_keys=True) + "\n")
+    _check_meta(out_dir, meta, len(poses), 0)  # before any frame is moved: a bad record costs nothing
+    tmp = out_dir.with_name(f".{out_dir.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / "frames").mkdir(parents=True)
+    try:
+        stamps: list[int] = []
+        for i, (stamp, data) in enumerate(frames):
+            if stamps and stamp <= stamps[-1]:
+                raise EpisodeError(out_dir, f"frames[{i}].stamp_ns", f"{stamp} not after previous {stamps[-1]}")
+            dest = tmp / "frames" / f"{i:06d}.jpg"
+            if isinstance(data, Path):
+                os.replace(data, dest)
+            else:
+                dest.write_bytes(data)
+            stamps.append(int(stamp))
+        rec = _check_meta(out_dir, meta, len(poses), len(stamps))
+        _save_npz(tmp / "poses.npz", arrays)
+        _save_npz(tmp / "frames.npz", {"stamp_ns": np.asarray(stamps, dtype=np.int64)})
+        (tmp / "episode.json").write_text(json.dumps(rec, indent=1, sort_keys=True) + "\n")
+    except BaseException:  # a refused record or a kill: no half-written folder stays behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     if out_dir.exists():
         shutil.rmtree(out_dir)
     tmp.rename(out_dir)
     return out_dir
+
+
+def _check_meta(out_dir: Path, meta: EpisodeMeta, pose_count: int, frame_count: int) -> dict[str, Any]:
+    """The episode.json record of `meta`, checked (schema and `record_problems`)."""
+    if frame_count and (meta.camera.width < 1 or meta.camera.height < 1):
+        raise EpisodeError(out_dir / "episode.json", "camera", "an Episode with frames needs the image width and height")
+    rec = meta.to_json(pose_count=pose_count, frame_count=frame_count)
+    check_record(EPISODE_SCHEMA, rec, out_dir / "episode.json")
+    raise_record_problems(out_dir / "episode.json", rec)
+    return rec
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:

@@ -115,11 +115,12 @@ def polyline_length(poly: np.ndarray) -> float:
 
 
 def pose_jumps(t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, max_speed_mps: float, jump_min_m: float) -> np.ndarray:
-    """[T-1] True where the step from pose k to k+1 is a jump: longer than `jump_min_m` and faster
-    than `max_speed_mps` (the length floor ignores jitter at high pose rates)."""
-    dt_s = np.diff(t_ns) / NS_PER_S
+    """[..., T-1] True where the step from pose k to k+1 (along the last axis) is a jump: longer than
+    `jump_min_m` and faster than `max_speed_mps` (the length floor ignores jitter at high pose rates).
+    A non-finite step counts as a jump."""
+    dt_s = np.diff(t_ns, axis=-1) / NS_PER_S
     with np.errstate(over="ignore", invalid="ignore"):  # 1e300-sized coordinates: an infinite step is a jump
-        step = np.hypot(np.diff(x_m), np.diff(y_m))
+        step = np.hypot(np.diff(x_m, axis=-1), np.diff(y_m, axis=-1))
     return ~(step <= jump_min_m) & ~(step <= max_speed_mps * dt_s)
 
 

@@ -59,9 +59,13 @@ def tree_digest(root: Path) -> str:
         entries += [(here / n, True) for n in dirnames if (here / n).is_symlink()]
         entries += [(here / n, (here / n).is_symlink()) for n in filenames]
     for p, link in sorted(entries):
-        if link:
+        if link:  # a target inside the tree by its path there, so the digest does not depend on where it lies
+            target = os.readlink(p)
+            inside = Path(os.path.normpath(p.parent / target))
+            if inside.is_relative_to(root):
+                target = f"./{inside.relative_to(root).as_posix()}"
             h.update(p.relative_to(root).as_posix().encode() + b"\x00")
-            h.update(f"symlink:{os.readlink(p)}".encode())
+            h.update(f"symlink:{target}".encode())
         elif p.is_file():
             h.update(p.relative_to(root).as_posix().encode() + b"\x00")
             h.update(sha256_file(p).encode())

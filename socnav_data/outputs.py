@@ -23,7 +23,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .errors import OutputLockedError, UnsafeOutputError
+from .errors import OutputLockedError, SocnavError, UnsafeOutputError
 from .manifest import sha256_file, tree_digest
 
 log = logging.getLogger(__name__)
@@ -58,9 +58,16 @@ class OutputLock:
         self._fd: int | None = None
 
     def __enter__(self) -> OutputLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        while True:
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            if (self.out_dir / "_manifest.json").is_file():  # a finished output on a read-only mount:
+                log.info("%s: read-only (%s), not locked", self.out_dir, exc.strerror)  # it can only be up to date
+                return self
+            raise SocnavError(self.out_dir, None, f"cannot create the output's lock {self.path}: {exc.strerror}",
+                              "pick an --out in a folder you can write") from exc
+        while True:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -75,6 +82,7 @@ class OutputLock:
             if same:
                 break
             os.close(fd)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         stale = os.read(fd, 4096)
         if stale.strip():  # its holder died without releasing (kill -9, power loss): the kernel freed it
             log.warning("%s: took over a stale lock of %s", self.out_dir, _holder_text(self.path))
@@ -118,6 +126,25 @@ def check_location(out_dir: Path, inputs: Iterable[Path]) -> None:
             continue
         raise UnsafeOutputError(out_dir, None, f"the output {how}: writing it could delete or mix with the inputs",
                                 "pick an --out folder outside every input")
+
+
+def foreign_entries(out_dir: Path, staging: Path, listed: Iterable[str]) -> list[str]:
+    """Files (and links) under an output folder that its stage did not write: neither the manifest, nor
+    under a path the old manifest lists, nor written again by the new run (`staging`). Replacing the
+    folder would delete them."""
+    out_dir, staging = Path(out_dir), Path(staging)
+    owned = set(listed) | {"_manifest.json"}
+    found: list[str] = []
+    for dirpath, dirnames, filenames in os.walk(out_dir):  # links are not followed
+        here = Path(dirpath)
+        names = filenames + [d for d in dirnames if (here / d).is_symlink()]
+        for name in names:
+            rel = (here / name).relative_to(out_dir)
+            if owned.intersection([rel.as_posix(), *(q.as_posix() for q in rel.parents)]):
+                continue
+            if not os.path.lexists(staging / rel):
+                found.append(rel.as_posix())
+    return sorted(found)
 
 
 def entry_size(path: Path) -> int:

@@ -4,8 +4,9 @@ An Episode may come from anywhere (a converter of ours, someone else's tool, a h
 does not trust its poses: coordinates must be plausible for a local metric frame, the stamps must look
 like nanoseconds, the agent must move, and no sample may span a pose jump (a step faster than
 `max_speed_mps` and longer than `jump_min_m`, the convert-logs rule). Samples whose time span (first
-history slot to the later of the last waypoint and the goal) crosses a jump are dropped and counted
-as `pose_jump`; the rest of the Episode still gives samples.
+history slot to the later of the last waypoint and the goal) crosses a jump between raw poses, or
+whose own chain of present slots (history then waypoints, `slot_jumps`: what `validate` checks)
+holds one, are dropped and counted as `pose_jump`; the rest of the Episode still gives samples.
 """
 
 from __future__ import annotations
@@ -54,8 +55,7 @@ def pose_jump_spans(ep: Episode, checks: PoseChecks) -> np.ndarray:
         raise EpisodeError(where, "stamp_ns", f"poses are a median {median_step:g} ns apart "
                            f"({(p.stamp_ns[-1] - p.stamp_ns[0]) / NS_PER_S:g} s for {len(p)} poses): these stamps "
                            "are not nanoseconds", "write stamp_ns in nanoseconds (ms x 1e6, us x 1e3)")
-    with np.errstate(over="ignore", invalid="ignore"):
-        path_m = float(np.sum(np.hypot(np.diff(p.x_m), np.diff(p.y_m))))
+    path_m = float(p.path_m()[-1])  # coordinates are bounded above, so the sum cannot overflow
     if path_m < checks.zero_motion_m:
         raise ZeroMotionError(where, "x_m/y_m", f"the poses move {path_m:.2f} m in "
                               f"{(p.stamp_ns[-1] - p.stamp_ns[0]) / NS_PER_S:.0f} s (< poses.zero_motion_m="
@@ -64,17 +64,28 @@ def pose_jump_spans(ep: Episode, checks: PoseChecks) -> np.ndarray:
     return np.stack([p.stamp_ns[jumps], p.stamp_ns[jumps + 1]], axis=1) if jumps.size else np.zeros((0, 2), np.int64)
 
 
-def drop_across_jumps(records: Iterator[dict[str, Any]], jumps: np.ndarray, dropped: Counter[str]) -> Iterator[dict[str, Any]]:
-    """Pass the sample rows whose time span crosses no jump; count the others as `pose_jump`."""
-    if jumps.shape[0] == 0:
-        yield from records
-        return
+def slot_jumps(xy_m: np.ndarray, t_ns: np.ndarray, mask: np.ndarray, checks: PoseChecks) -> np.ndarray:
+    """[..., K-1] True where two consecutive present slots of a sample ([..., K, 2] positions, [..., K]
+    stamps and mask: history then waypoints) are a pose jump apart. Non-finite steps are not counted
+    here (the schema checks report them)."""
+    jump = pose_jumps(t_ns, xy_m[..., 0], xy_m[..., 1], checks.max_speed_mps, checks.jump_min_m)
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = np.isfinite(np.diff(xy_m, axis=-2)).all(axis=-1)
+    return jump & finite & mask[..., 1:] & mask[..., :-1]
+
+
+def drop_across_jumps(records: Iterator[dict[str, Any]], jumps: np.ndarray, checks: PoseChecks,
+                      dropped: Counter[str]) -> Iterator[dict[str, Any]]:
+    """Pass the sample rows that span no jump; count the others as `pose_jump`."""
     ends = jumps[:, 1]
     for rec in records:
         lo = min(rec["history_stamp_ns"])
         hi = max(rec["goal_stamp_ns"], *rec["future_stamp_ns"])
         k = int(np.searchsorted(ends, lo, side="right"))  # first jump ending after the span starts
-        if k < jumps.shape[0] and jumps[k, 0] < hi:
+        chain = slot_jumps(np.array(rec["history_xy_m"] + rec["future_xy_m"], dtype=np.float64),
+                           np.array(rec["history_stamp_ns"] + rec["future_stamp_ns"], dtype=np.int64),
+                           np.array(rec["history_mask"] + rec["future_mask"], dtype=bool), checks)
+        if (k < jumps.shape[0] and jumps[k, 0] < hi) or chain.any():
             dropped["pose_jump"] += 1
             continue
         yield rec

@@ -36,7 +36,6 @@ from .geometry import NS_PER_S, Pose2D, stationary_spans, to_robot_frame, wrap_a
 
 SAMPLE_SCHEMA = "sample.point_goal.v1"
 GOAL_POLICIES = ("path_distance", "time_ahead")
-FRAME_DROP_CODES = ("bad_frame", "frame_size_mismatch", "frame_outside_episode")  # per refused frame
 FRAME_CHECKS = ("decode", "header")
 
 

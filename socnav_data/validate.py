@@ -17,6 +17,7 @@ config hash, kind and counts.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +27,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from .config import check_config
 from .engine import run_items
-from .errors import SocnavError
+from .errors import ConfigError, SocnavError
 from .io.images import ImageError, looks_like_jpeg
 from .io.jpeg import decode_rgb
 from .io.shards import SHARD_SUFFIX, column_numpy, open_shard
 from .manifest import MANIFEST_NAME, canonical_json, read_manifest, sha256_file, sha256_text
+from .pose_checks import PoseChecks, slot_jumps
+from .samples import SampleSpec
 from .schemas import arrow_schema, binary_fields
 from .splits import overlapping_recordings
 from .table_checks import table_checker
@@ -87,25 +91,25 @@ class Report:
 
 @dataclass(frozen=True)
 class Limits:
-    """Plausibility limits of a dataset's samples, from its manifest's config (defaults without one)."""
+    """Plausibility limits of a dataset's samples: the pose checks and sample spec build-samples ran with."""
 
-    max_speed_mps: float = 5.0
-    jump_min_m: float = 0.3
-    goal_policy: str = "path_distance"
-    goal_max_m: float = 50.0
-    goal_max_s: float = 50.0
+    poses: PoseChecks = field(default_factory=PoseChecks)
+    samples: SampleSpec = field(default_factory=SampleSpec)
 
     @staticmethod
-    def from_config(config: dict[str, Any] | None) -> Limits:
-        poses, samples = (config or {}).get("poses", {}), (config or {}).get("samples", {})
-        base = Limits()
-        return Limits(
-            max_speed_mps=float(poses.get("max_speed_mps", base.max_speed_mps)),
-            jump_min_m=float(poses.get("jump_min_m", base.jump_min_m)),
-            goal_policy=str(samples.get("goal_policy", base.goal_policy)),
-            goal_max_m=float(samples.get("goal_max_m", base.goal_max_m)),
-            goal_max_s=float(samples.get("goal_max_s", base.goal_max_s)),
-        )
+    def from_config(config: dict[str, Any] | None) -> tuple[Limits, list[Problem]]:
+        """The limits of a manifest's config (defaults for what it lacks), and its problems if unusable."""
+        sections = {"poses": PoseChecks, "samples": SampleSpec}
+        got: dict[str, Any] = {}
+        problems = []
+        for name, cls in sections.items():
+            given = (config or {}).get(name) or {}
+            try:
+                got[name] = check_config(cls, {**dataclasses.asdict(cls()), **given})
+            except (ConfigError, TypeError) as exc:
+                problems.append(Problem(MANIFEST_NAME, None, f"config.{name}", f"unusable ({exc}); checking with defaults"))
+                got[name] = cls()
+        return Limits(**got), problems
 
 
 @dataclass(frozen=True)
@@ -279,27 +283,27 @@ def _plausibility_problems(table: pa.Table, lim: Limits) -> list[tuple[int, str,
         xy = np.concatenate([col("history_xy_m"), col("future_xy_m")], axis=1).astype(np.float64)
         t_ns = np.concatenate([col("history_stamp_ns"), col("future_stamp_ns")], axis=1)
         mask = np.concatenate([col("history_mask"), col("future_mask")], axis=1).astype(bool)
+        jump = slot_jumps(xy, t_ns, mask, lim.poses)  # the rule build-samples drops samples by
         with np.errstate(over="ignore", invalid="ignore"):
             step = np.hypot(*np.moveaxis(np.diff(xy, axis=1), -1, 0))
         dt_s = np.diff(t_ns, axis=1) / 1e9
-        # Non-finite values are reported by the schema checks, once.
-        jump = mask[:, 1:] & mask[:, :-1] & np.isfinite(step) & (step > lim.jump_min_m) & (step > lim.max_speed_mps * dt_s)
         n_hist = col("history_mask").shape[1]
         for row, k in zip(*np.nonzero(jump), strict=True):
             fld = "history_xy_m" if k + 1 < n_hist else "future_xy_m"
             out.append((int(row), fld, f"step {k}->{k + 1} of the history+future chain covers {step[row, k]:.3g} m in "
-                        f"{dt_s[row, k]:.3g} s: faster than poses.max_speed_mps={lim.max_speed_mps} (a pose jump)"))
+                        f"{dt_s[row, k]:.3g} s: faster than poses.max_speed_mps={lim.poses.max_speed_mps} (a pose jump)"))
     if {"goal_arrived", "goal_path_m", "goal_stamp_ns", "anchor_stamp_ns"} <= names:
         open_goal = ~col("goal_arrived").astype(bool)
-        if lim.goal_policy == "time_ahead":
+        spec = lim.samples
+        if spec.goal_policy == "time_ahead":
             ahead_s = (col("goal_stamp_ns") - col("anchor_stamp_ns")) / 1e9
-            for row in np.flatnonzero(open_goal & (ahead_s > lim.goal_max_s + 1e-6)):
+            for row in np.flatnonzero(open_goal & (ahead_s > spec.goal_max_s + 1e-6)):
                 out.append((int(row), "goal_stamp_ns", f"goal {ahead_s[row]:.3g} s ahead: beyond samples.goal_max_s="
-                            f"{lim.goal_max_s}"))
+                            f"{spec.goal_max_s}"))
         else:
             path = col("goal_path_m")
-            for row in np.flatnonzero(open_goal & np.isfinite(path) & (path > lim.goal_max_m * (1 + 1e-6) + 1e-6)):
-                out.append((int(row), "goal_path_m", f"{path[row]:.6g} m: beyond samples.goal_max_m={lim.goal_max_m}"))
+            for row in np.flatnonzero(open_goal & np.isfinite(path) & (path > spec.goal_max_m * (1 + 1e-6) + 1e-6)):
+                out.append((int(row), "goal_path_m", f"{path[row]:.6g} m: beyond samples.goal_max_m={spec.goal_max_m}"))
     return out
 
 
@@ -439,7 +443,8 @@ def validate(
             problems.append(Problem(rel, None, None, "listed in the manifest but missing on disk"))
         for rel in sorted(set(rels) - set(expected)):
             problems.append(Problem(rel, None, None, "on disk but not in the manifest"))
-    limits = Limits.from_config(manifest["config"] if manifest is not None else None)
+    limits, limit_problems = Limits.from_config(manifest["config"] if manifest is not None else None)
+    problems.extend(limit_problems)
     tasks = [(rel, _FileTask(str(root), rel, schema_name, expected.get(rel), images, limits)) for rel in rels]
     reports: list[FileReport] = []
     for res in run_items(_check_file, tasks, workers=workers, desc="shards", progress=progress):

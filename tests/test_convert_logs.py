@@ -289,11 +289,17 @@ def test_cli_convert_logs(tmp_path, spot_bag, capsys):
     assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o2"), "--set", "image_topics=/nope/compressed,/cam",
                  "-q"]) == 1
     err = capsys.readouterr().err
-    assert "none of the requested image topics (/nope/compressed, /cam)" in err and "discover_topics=true" in err
+    assert "none of the requested image topics (/nope/compressed, /cam)" in err and "discover_image_topics=true" in err
     # ... unless discovery is asked for too: it finds the only camera.
     assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o2"), "--set", "image_topics=/nope/compressed,/cam",
-                 "--set", "discover_topics=true", "-q"]) == 0
+                 "--set", "discover_image_topics=true", "-q"]) == 0
     capsys.readouterr()
+    # Naming one role's topic leaves the other role's discovery alone: sacson lists /odometry, the bag has /odom.
+    assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o4"), "--preset", "sacson",
+                 "--set", "image_topics=/image_raw/compressed", "-q"]) == 0
+    assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o5"), "--preset", "sacson",
+                 "--set", "pose_topics=/odometry", "--set", "image_topics=/image_raw/compressed", "-q"]) == 1
+    assert "none of the requested pose topics (/odometry)" in capsys.readouterr().err
     assert main(["convert-logs", str(spot_bag), "--out", str(tmp_path / "o3"), "--preset", "nope"]) == ConfigError.exit_code
     assert "unknown preset 'nope'" in capsys.readouterr().err
     assert main(["convert-logs", "x.bag", "--out", "y", "--preset", "sacson", "--show-config", "--set", "rate_hz=2",

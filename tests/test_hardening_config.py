@@ -11,6 +11,7 @@ import pytest
 
 from cli.main import apply_overrides, main
 from pipelines import build_samples, demo, extract_frames, plan_trajectories, reconstruct_sfm
+from pipelines._stage import config_hash
 from socnav_data.config import check_config
 from socnav_data.errors import ConfigError
 from socnav_data.logs.presets import presets
@@ -77,6 +78,12 @@ def test_unknown_backend_and_sections_are_refused(capsys):
     assert "expected KEY=VALUE" in capsys.readouterr().err
 
 
+def test_a_field_of_a_section_the_preset_leaves_off(capsys):
+    assert main(["demo", "--preset", "tiny", "--out", "o", "--set", "street.duration_s=10"]) == 2
+    err = capsys.readouterr().err
+    assert "'street' is off (none) in this preset" in err and "Traceback" not in err
+
+
 def test_nan_is_refused_even_where_no_range_is_declared():
     with pytest.raises(ConfigError, match="not a finite number"):
         apply_overrides(extract_frames.PRESETS["default"], ["cut_similarity=nan"])
@@ -98,4 +105,5 @@ def _all_presets():
 @pytest.mark.parametrize(("name", "cfg"), list(_all_presets()), ids=lambda v: v if isinstance(v, str) else "")
 def test_every_preset_passes_its_own_types_unchanged(name, cfg):
     """Checking must not change a preset (its config hash is the cache key of finished outputs)."""
-    assert check_config(type(cfg), dataclasses.asdict(cfg)) == cfg
+    checked = check_config(type(cfg), dataclasses.asdict(cfg))
+    assert checked == cfg and config_hash(checked) == config_hash(cfg)  # == alone has 50 == 50.0

@@ -27,7 +27,8 @@ from pipelines import build_samples, convert_logs
 from socnav_data.engine import run_items
 from socnav_data.episode import read_episode
 from socnav_data.errors import EpisodeError, FrameOutsideError
-from socnav_data.io.images import ImageError, check_jpeg, decode_jpeg, encode_jpeg, encode_png
+from socnav_data.io.images import ImageError, decode_jpeg, encode_jpeg, encode_png
+from socnav_data.io.jpeg import check_jpeg
 from socnav_data.logs.presets import presets
 from socnav_data.logs.synthetic_logs import BagSpec, damage_jpeg, write_bag
 from socnav_data.samples import BuildStats, SampleSpec

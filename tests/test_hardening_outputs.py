@@ -71,12 +71,8 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def test_two_concurrent_runs_never_leave_a_damaged_output(tmp_path, episodes_dir):
-    """The reported race: two build-samples into one --out at once (one winner exited 0 with shards
-    missing, the other died in _merge). The second starts while the first holds the output."""
-    out = tmp_path / "cc"
-    args = ["build-samples", str(episodes_dir), "--out", str(out), "--preset", "small", "-q",
-            "--set", "rows_per_file=10", "--set", "row_group_rows=5"]
+def _race(out: Path, args: list[str]) -> tuple[list[int], list[str], int]:
+    """Two pre-imported runs into `out`; the second starts the moment the first holds the lock."""
     procs = [subprocess.Popen([sys.executable, "-c", _RUNNER, *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
     for p in procs:
@@ -89,14 +85,32 @@ def test_two_concurrent_runs_never_leave_a_damaged_output(tmp_path, episodes_dir
     procs[1].stdin.write("go\n")
     procs[1].stdin.flush()
     errs = [p.communicate(timeout=300)[1] for p in procs]
-    assert [p.returncode for p in procs] == [0, OutputLockedError.exit_code], errs
-    assert "another run is writing this output" in errs[1] and f"pid {procs[0].pid}" in errs[1]
-    assert not any("Traceback" in e for e in errs)
-    report = validate(out, progress=False)
-    assert report.ok and report.files > 2, report.problems[:5]
-    # A rerun says up to date only because every listed file is there.
-    rerun = subprocess.run([SOCNAV, *args], capture_output=True, text=True, timeout=300)
-    assert rerun.returncode == 0 and "up to date" in rerun.stdout
+    return [p.returncode for p in procs], errs, procs[0].pid
+
+
+def test_two_concurrent_runs_never_leave_a_damaged_output(tmp_path, episodes_dir):
+    """The reported race: two build-samples into one --out at once (one winner exited 0 with shards
+    missing, the other died in _merge). The second starts while the first holds the output; on a busy
+    machine the first may finish before, so up to three trials, at least one of which must overlap."""
+    overlapped = 0
+    for trial in range(3):
+        out = tmp_path / f"cc{trial}"
+        args = ["build-samples", str(episodes_dir), "--out", str(out), "--preset", "small", "-q",
+                "--set", "rows_per_file=10", "--set", "row_group_rows=5"]
+        codes, errs, first_pid = _race(out, args)
+        assert codes in ([0, 0], [0, OutputLockedError.exit_code]), errs
+        assert not any("Traceback" in e for e in errs)
+        if codes[1] == OutputLockedError.exit_code:
+            overlapped += 1
+            assert "another run is writing this output" in errs[1] and f"pid {first_pid}" in errs[1]
+        report = validate(out, progress=False)
+        assert report.ok and report.files > 2, report.problems[:5]
+        # A rerun says up to date only because every listed file is there.
+        rerun = subprocess.run([SOCNAV, *args], capture_output=True, text=True, timeout=300)
+        assert rerun.returncode == 0 and "up to date" in rerun.stdout
+        if overlapped:
+            break
+    assert overlapped, "the second run never started while the first held the output"
 
 
 def test_up_to_date_check_looks_at_the_files(tmp_path, episodes_dir, caplog):
@@ -241,3 +255,32 @@ def test_an_internal_error_is_not_offered_as_a_retry(capsys):
     err = capsys.readouterr().err
     assert "1 item(s) failed for reasons that may pass on a retry (walk_b0" in err
     assert "internal error (walk_a0): this is a bug in socnav" in err
+
+
+def test_files_a_user_put_inside_an_output_are_never_deleted(tmp_path, episodes_dir):
+    ds = tmp_path / "ds"
+    first = build_samples.run(SMALL, [episodes_dir], ds, progress=False)
+    (ds / "my_analysis.ipynb").write_text("{}")
+    family = Path(first.manifest["files"][0]["path"]).parent
+    (ds / family / "notes.txt").write_text("keep\n")
+    for call in (lambda: build_samples.run(build_samples.PRESETS["default"], [episodes_dir], ds, overwrite=True,
+                                           progress=False),
+                 lambda: (Path(ds / first.manifest["files"][0]["path"]).unlink(),  # damaged: a rebuild, no --overwrite
+                          build_samples.run(SMALL, [episodes_dir], ds, progress=False))):
+        with pytest.raises(UnsafeOutputError, match="its stage did not write") as info:
+            call()
+        assert "my_analysis.ipynb" in str(info.value) and f"{family.as_posix()}/notes.txt" in str(info.value)
+        assert (ds / "my_analysis.ipynb").is_file() and (ds / family / "notes.txt").is_file()
+    # Moved out, the rerun finishes the job.
+    (ds / "my_analysis.ipynb").unlink()
+    (ds / family / "notes.txt").unlink()
+    assert not build_samples.run(SMALL, [episodes_dir], ds, progress=False).skipped
+    assert validate(ds, progress=False).ok
+
+
+def test_an_output_whose_lock_cannot_be_created_is_a_typed_error(tmp_path, episodes_dir, capsys):
+    (tmp_path / "a_file").write_text("x")
+    out = tmp_path / "a_file" / "ds"  # its parent is a file: nothing can be created there
+    assert main(["build-samples", str(episodes_dir), "--out", str(out), "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "cannot create the output's lock" in err and "Traceback" not in err

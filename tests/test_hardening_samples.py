@@ -3,6 +3,7 @@ sample fails naming the real cause. Inputs are real Episode folders edited the w
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -172,3 +173,19 @@ def test_tree_digest_names_symlinks_and_never_reads_through_them(tmp_path):
     (tree / "frames" / "000000.jpg").unlink()
     (tree / "frames" / "000000.jpg").symlink_to(tmp_path / "elsewhere.jpg")
     assert tree_digest(tree) != first
+
+
+def test_builder_and_validator_agree_on_fast_motion(tmp_path, episodes_dir):
+    """6x walking speed: no step between raw poses is a jump, but every 1 s slot step is faster than
+    poses.max_speed_mps. The builder drops what the validator would reject; with a higher limit both pass."""
+    ep = _copy(episodes_dir, tmp_path)
+    p = read_episode(ep).poses
+    _edit_poses(ep, x_m=p.x_m * 6, y_m=p.y_m * 6)
+    with pytest.raises(NoSamplesError, match="pose_jump="):
+        build_samples.run(SMALL, [ep], tmp_path / "ds", progress=False)
+    fast = dataclasses.replace(SMALL, poses=dataclasses.replace(SMALL.poses, max_speed_mps=20.0),
+                               samples=dataclasses.replace(SMALL.samples, goal_max_m=300.0))
+    res = build_samples.run(fast, [ep], tmp_path / "ds", progress=False)
+    assert res.counts["total"] > 0 and "pose_jump" not in res.manifest["stats"]["dropped"]
+    report = validate(tmp_path / "ds", progress=False)
+    assert report.ok, report.problems[:3]

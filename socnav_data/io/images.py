@@ -1,12 +1,10 @@
-"""OpenCV adapter: JPEG encode/decode. Every cv2 call of the package lives here; so does the structural
-check of a JPEG as it enters the pipeline (`check_jpeg`, on simplejpeg, which `io/jpeg.py` adapts for the
-decoding hot paths)."""
+"""OpenCV adapter: JPEG encode/decode. Every cv2 call of the package lives here (simplejpeg's, for the
+decoding hot paths and the entry check of frames, are in `io/jpeg.py`)."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
-import simplejpeg
 
 from ..errors import SocnavError
 
@@ -56,41 +54,9 @@ def looks_like_jpeg(data: bytes) -> bool:
     return len(data) > 4 and data[:2] == JPEG_SOI and bytes(data[-64:]).rstrip(b"\x00")[-2:] == JPEG_EOI
 
 
-def check_jpeg(data: bytes | memoryview, decode: bool = True, where: str | None = None) -> tuple[int, int]:
-    """(height, width) of a well-formed JPEG; raises `ImageError` saying what is wrong with it.
-
-    Checks, cheapest first: not empty, the start marker (SOI; a PNG or other format is named), the end
-    marker (EOI: a truncated frame), the header up to the frame size (SOF). With `decode`, the entropy-
-    coded data too, by a strict libjpeg-turbo decode at 1/8 scale in grey: it catches what the header
-    cannot (overwritten or cut data with the end marker put back) exactly as a full strict decode does,
-    at about a quarter of its cost (37 us against 138 us for 224x160; 2 ms for a noisy 1280x720).
-    """
-    n = len(data)
-    if n == 0:
-        raise ImageError(where, None, "empty file (0 bytes)")
-    head = bytes(data[:8])
-    if head[:2] != JPEG_SOI:
-        what = "a PNG" if head == PNG_MAGIC else "not an image this pipeline reads"
-        raise ImageError(where, None, f"{n} bytes without a JPEG start marker: {what}", "frames must be JPEG files")
-    if not looks_like_jpeg(data):
-        raise ImageError(where, None, f"JPEG of {n} bytes is truncated (no end marker)")
-    try:
-        h, w, _, _ = simplejpeg.decode_jpeg_header(data)
-    except ValueError as exc:
-        raise ImageError(where, None, f"JPEG header of {n} bytes does not decode: {exc}") from exc
-    if decode:
-        try:
-            simplejpeg.decode_jpeg(data, colorspace="GRAY", fastdct=True, fastupsample=True, min_height=1, min_width=1,
-                                   strict=True)
-        except ValueError as exc:
-            raise ImageError(where, None, f"JPEG data of {n} bytes is corrupt: {exc}") from exc
-    return int(h), int(w)
-
-
 def set_threads(n: int) -> None:
     """Limit OpenCV's own thread pool (0 in loader workers, which are already parallel)."""
     cv2.setNumThreads(n)
-
 
 
 def resize_geometry(w: int, h: int, width: int, height: int, crop_to_aspect: bool = True) -> tuple[int, int, int, int, int, int]:

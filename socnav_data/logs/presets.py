@@ -29,9 +29,11 @@ class LogPreset:
     # Topics, tried in order (empty: discover by message type).
     pose_topics: tuple[str, ...] = ()
     image_topics: tuple[str, ...] = ()
-    # When none of the listed topics is in a log: discover one by message type (the preset's lists name
-    # each dataset's usual topics). Topics a user asks for with --set are strict: the CLI turns this off.
-    discover_topics: bool = True
+    # When none of a role's listed topics is in a log: discover one by message type (the preset's lists
+    # name each dataset's usual topics; poses then also fall back to /tf). Topics a user names with --set
+    # are strict: the CLI turns that role's flag off.
+    discover_pose_topics: bool = True
+    discover_image_topics: bool = True
     pose_source: str = "auto"  # auto: a pose topic if there is one, else the TF chain; topic; tf
     tf_parent: str = "odom"
     tf_children: tuple[str, ...] = ("base_link", "base_footprint")

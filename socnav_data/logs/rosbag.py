@@ -71,7 +71,8 @@ def pick_topic(log: LogReader, role: str, listed: tuple[str, ...], types: tuple[
     if listed and not discover:  # asked for by name: another topic is not what the user meant
         raise MissingTopicError(log.path, role, f"none of the requested {role} topics ({', '.join(listed)}) has "
                                 f"messages; the log holds: {_listing(log.topics)}",
-                                f"set {role}_topics to one of those, or --set discover_topics=true to fall back to discovery")
+                                f"set {role}_topics to one of those, or --set discover_{role}_topics=true to fall back to "
+                                "discovery")
     for msgtype in types:
         cands = [t.name for t in log.topics.values() if t.msgtype == msgtype and t.count > 0
                  and "depth" not in t.name.lower()]
@@ -97,7 +98,7 @@ def choose_streams(log: LogReader, cfg: LogPreset) -> dict[str, Any]:
     """Which topics play which role: {'pose': topic | None, 'tf': bool, 'image': topic | None, 'camera_info': ...}."""
     roles: dict[str, Any] = {"pose": None, "tf": False, "image": None, "camera_info": None}
     if cfg.pose_source in ("auto", "topic"):
-        roles["pose"] = pick_topic(log, "pose", cfg.pose_topics, POSE_TYPES, cfg.discover_topics)
+        roles["pose"] = pick_topic(log, "pose", cfg.pose_topics, POSE_TYPES, cfg.discover_pose_topics)
     if roles["pose"] is None and cfg.pose_source in ("auto", "tf"):
         if log.topics.get("/tf") is not None and log.topics["/tf"].msgtype == TF and log.topics["/tf"].count > 0:
             roles["tf"] = True
@@ -105,7 +106,7 @@ def choose_streams(log: LogReader, cfg: LogPreset) -> dict[str, Any]:
         listed = f" (listed: {', '.join(cfg.pose_topics)})" if cfg.pose_topics else ""
         raise MissingTopicError(log.path, "pose", f"no pose topic{listed} and no /tf; the log holds: {_listing(log.topics)}",
                                 "set pose_topics to one of them, or convert a log with odometry")
-    roles["image"] = pick_topic(log, "image", cfg.image_topics, IMAGE_TYPES, cfg.discover_topics)
+    roles["image"] = pick_topic(log, "image", cfg.image_topics, IMAGE_TYPES, cfg.discover_image_topics)
     # Roles filled by discovery although the preset listed topics: recorded, so nobody is surprised later.
     roles["discovered"] = sorted(r for r, listed in (("pose", cfg.pose_topics), ("image", cfg.image_topics))
                                  if listed and roles[r] is not None and roles[r] not in listed)

@@ -20,7 +20,8 @@ import numpy as np
 from ..episode import Camera, EpisodeMeta, PoseTrack, ScaleRecord, TagSpan, write_episode
 from ..errors import EmptyLogError, ZeroMotionError
 from ..geometry import NS_PER_S, cumulative_path_m, stationary_spans, wrap_angle
-from ..io.images import ImageError, check_jpeg
+from ..io.images import ImageError
+from ..io.jpeg import check_jpeg
 from .presets import LogPreset
 from .segment import runs, split_poses
 
@@ -51,7 +52,7 @@ class FrameCheck:
     """Admit a recording's frames one at a time: complete JPEGs of one size; the rest counted by reason.
 
     `size` is the (height, width) of the first admitted frame; `admitted` how many passed. The check is
-    structural (markers and header, `io.images.check_jpeg` without decoding), about 2 us a frame: a
+    structural (markers and header, `io.jpeg.check_jpeg` without decoding), about 2 us a frame: a
     strict decode of a 1280x720 frame costs ~2 ms, several times a whole pass-through conversion's time
     per frame. Damage inside the entropy-coded data is therefore caught where frames enter samples
     (`samples.build_samples` decodes each frame it uses, as the validator does), or here wherever a
