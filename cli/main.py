@@ -163,6 +163,31 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from pipelines import train
+
+    cfg = apply_overrides(_preset(train.PRESETS, args.preset), args.set)
+    if args.steps is not None:
+        cfg = apply_overrides(cfg, [f"steps={args.steps}"])
+    if args.show_config:
+        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+        return 0
+    res = train.run(cfg, [Path(p) for p in args.data], Path(args.out), device=args.device,
+                    init=Path(args.init) if args.init else None, overwrite=args.overwrite, check_images=args.check_images,
+                    stop_after=args.stop_after, progress=not args.quiet)
+    print(res.summary)
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from pipelines import evaluate
+
+    res = evaluate.run(Path(args.run), [Path(p) for p in args.data], Path(args.out), split=args.split, device=args.device,
+                       overwrite=args.overwrite, progress=not args.quiet)
+    print(res.summary)
+    return 0
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     from socnav_data.validate import validate
 
@@ -328,6 +353,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-problems", type=int, default=20, help="mismatches to print (all are counted)")
     _common(p, workers=False)
     p.set_defaults(func=cmd_grid_check)
+
+    p = sub.add_parser("train", help="sample datasets -> a trained waypoint policy (flow matching), checkpoints and curves",
+                       description="Train the policy (vision CNN over the 6 observations, waypoint encoder, transformer "
+                       "fusion, flow-matching action expert, arrived head) on the train split of DATA. Normalisation from "
+                       "the shards' statistics; AdamW, warmup + cosine, gradient clipping; checkpoints every "
+                       "checkpoint_every steps; a rerun with the same config resumes exactly. Writes RUN/run.json, "
+                       "RUN/checkpoints/, RUN/metrics.jsonl, RUN/curves.png.")
+    p.add_argument("data", nargs="+", help="sample datasets (folders with _manifest.json, written by build-samples)")
+    p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--preset", default="tiny", help="tiny (default), small, regression, pretrain, finetune")
+    p.add_argument("--steps", type=int, help="training steps (default: the preset's)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N")
+    p.add_argument("--init", help="checkpoint or run folder whose weights start this run (e.g. finetune after pretrain)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. batch_size=64, optim.lr=3e-4, families.real=0, freeze=vision,fusion")
+    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
+    p.add_argument("--overwrite", action="store_true", help="replace a run made with another config")
+    p.add_argument("--check-images", choices=["decode", "header", "none", "skip"], default="none",
+                   help="validation of DATA before training: image checks decode/header/none (default none: "
+                   "everything but images), or skip validation")
+    p.add_argument("--stop-after", type=int, help="stop (with a checkpoint) after this many steps; rerun to go on")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="a trained run on a split -> CityWalker MAOE by scenario, baselines, predictions",
+                       description="Predict the 5 waypoints of every sample of SPLIT and score them as the CityWalker "
+                       "benchmark does (MAOE: the largest angle between predicted and true waypoint vectors; samples "
+                       "whose last true waypoint lies beyond 1 m), by scenario category, beside the constant-velocity "
+                       "and straight-to-goal baselines. Writes EVAL/metrics.json, EVAL/table.md, EVAL/predictions.parquet.")
+    p.add_argument("run", help="run folder written by socnav train")
+    p.add_argument("data", nargs="+", help="sample datasets")
+    p.add_argument("--out", required=True, help="evaluation folder")
+    p.add_argument("--split", choices=["train", "val", "test"], default="test", help="split to evaluate (default test)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda")
+    p.add_argument("--overwrite", action="store_true", help="replace an evaluation of another run or data")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("validate", help="check shards against the schema and manifest; exit 0 only if all is well",
                        description="Checks every sample of every shard and the manifest (sha256, counts, "

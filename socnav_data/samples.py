@@ -29,6 +29,7 @@ from typing import Annotated, Literal
 import numpy as np
 from annotated_types import Interval
 
+from .categories import geometric_categories
 from .config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt, Seed, Share
 from .episode import MAX_GAP_S, Episode
 from .errors import ConfigError, EpisodeError, FrameError, FrameSizeError
@@ -331,9 +332,22 @@ def attach_goals(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iter
         yield w
 
 
+def _scenario_tags(w: Window) -> set[str]:
+    """The CityWalker benchmark's geometric categories of a window (`categories.geometric_categories`):
+    `turn` (last waypoint > 20 deg off straight ahead) and `detour` (last waypoint > 45 deg off the goal),
+    in the robot frame at t as the record stores them; none when the last waypoint is masked."""
+    if not w.fut_ok[-1] or w.goal is None:
+        return set()
+    lx, ly, _ = to_robot_frame(w.origin, w.fut_x[-1:], w.fut_y[-1:])
+    gx, gy, _ = to_robot_frame(w.origin, np.array([w.goal.x_m]), np.array([w.goal.y_m]))
+    geo = geometric_categories(np.stack([lx, ly], axis=-1)[None], np.ones((1, 1), bool), np.stack([gx, gy], axis=-1))
+    return {name for name, flag in geo.items() if flag[0]}
+
+
 def attach_tags(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Iterator[Window]:
     """Tag windows: episode spans containing the anchor (e.g. `stationary`, detected from the poses
-    when the episode has none), turning, padding, arrived."""
+    when the episode has none), turning, padding, arrived, and the benchmark's geometric scenario
+    categories `turn` and `detour` (`socnav_data.categories`)."""
     spans = [(t.name, t.start_ns, t.end_ns) for t in ep.meta.tags]
     if not any(name == "stationary" for name, _, _ in spans):
         p = ep.poses
@@ -350,6 +364,7 @@ def attach_tags(ep: Episode, spec: SampleSpec, items: Iterator[Window]) -> Itera
             tags.add("future_padded")
         if w.goal_arrived:
             tags.add("arrived")
+        tags |= _scenario_tags(w)
         w.tags = sorted(tags)
         yield w
 

@@ -14,6 +14,7 @@ from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -22,7 +23,7 @@ from torch.utils.data import DataLoader, get_worker_info
 
 from pipelines import build_samples
 from socnav_data.errors import ConfigError
-from socnav_data.io.images import decode_jpeg
+from socnav_data.io.images import decode_jpeg, resize_rgb
 from socnav_data.manifest import MANIFEST_NAME
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
@@ -548,3 +549,154 @@ def test_len_counts_batches_in_batched_mode(root, stored):
     assert len(ds) == -(-len(stored.order) // BATCH)  # before any pass: ceil(samples / batch)
     batches = list(DataLoader(ds, batch_size=None, num_workers=WORKERS))
     assert len(ds) == len(batches)  # after a pass the worker layout is known: exact
+
+
+# -- image_size: mixed frame sizes brought to one; unknown split and family names -------------------
+
+SMALL_HW, BIG_HW = (160, 224), (360, 640)
+# (x0, y0, crop_w, crop_h), (sx, sy) worked out by hand: 640x360 -> 224x160 crops the width to
+# 360 * 224 / 160 = 504 (x0 = 68); 224x160 -> 640x360 crops the height to 224 * 360 / 640 = 126 (y0 = 17).
+GEOMETRY = {
+    (BIG_HW, SMALL_HW): ((68, 0, 504, 360), (224 / 504, 160 / 360)),
+    (SMALL_HW, BIG_HW): ((0, 17, 224, 126), (640 / 224, 360 / 126)),
+    (SMALL_HW, SMALL_HW): ((0, 0, 224, 160), (1.0, 1.0)),
+    (BIG_HW, BIG_HW): ((0, 0, 640, 360), (1.0, 1.0)),
+}
+
+
+@pytest.fixture(scope="module")
+def mixed_root(tmp_path_factory) -> Path:
+    """One shard file whose row groups mix 224x160 and 640x360 episodes (as the demo's train split does)."""
+    base = tmp_path_factory.mktemp("mixed_sizes")
+    big = replace(SHORT, width=BIG_HW[1], height=BIG_HW[0])
+    for i in range(2):
+        make_episode(base / "episodes", f"big{i}", seed=30 + i, spec=big, recording_id=f"big{i}")
+        make_episode(base / "episodes", f"small{i}", seed=20 + i, spec=SHORT, recording_id=f"small{i}")
+    cfg = replace(build_samples.PRESETS["small"], splits=SplitSpec(1.0, 0.0, 0.0))
+    build_samples.run(cfg, [base / "episodes"], base / "samples", progress=False)
+    return base / "samples"
+
+
+@pytest.fixture(scope="module")
+def mixed_rows(mixed_root) -> dict[str, dict]:
+    rows = {}
+    for path in sorted(mixed_root.rglob("*.parquet")):
+        rows.update({r["key"]: r for r in pq.read_table(path).to_pylist()})
+    assert {(r["image_height"], r["image_width"]) for r in rows.values()} == {SMALL_HW, BIG_HW}
+    return rows
+
+
+def _expected_frame(jpeg: bytes, size: tuple[int, int]) -> np.ndarray:
+    """The reference: OpenCV's decode, then area resize (resize_rgb) to shrink, linear to enlarge."""
+    rgb = decode_jpeg(jpeg)
+    src = rgb.shape[:2]
+    if src == size:
+        return rgb
+    (x0, y0, cw, ch), _ = GEOMETRY[(src, size)]
+    if size[0] <= ch and size[1] <= cw:
+        return resize_rgb(rgb, size[1], size[0])
+    crop = np.ascontiguousarray(rgb[y0 : y0 + ch, x0 : x0 + cw])
+    return cv2.resize(crop, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def _samples(batches, batched: bool):
+    """(key, obs [6, 3, H, W], crop, scale, mask) of every sample, and the sizes of each batch."""
+    out, mixes = [], []
+    for b in batches:
+        for i, key in enumerate(b["key"]):
+            out.append((key, b["obs"][i], b["obs_crop"][i], b["obs_scale"][i], b["history_mask"][i]))
+        mixes.append({tuple(c[2:].tolist()) for c in b["obs_crop"]})
+    return out, mixes
+
+
+@pytest.mark.parametrize("size", [SMALL_HW, BIG_HW])
+@pytest.mark.parametrize("batched", [True, False])
+def test_image_size_brings_mixed_frames_to_one_size(mixed_root, mixed_rows, batched, size):
+    ds = ShardDataset(mixed_root, shuffle=True, seed=1, buffer_size=16, batch_size=BATCH, batched=batched,
+                      image_size=size)
+    # Per sample: the DataLoader's default collate, which fails on mixed sizes without image_size.
+    loader = DataLoader(ds, batch_size=None if batched else BATCH, num_workers=WORKERS)
+    batches = list(loader)
+    samples, mixes = _samples(batches, batched)
+    assert sorted(k for k, *_ in samples) == sorted(mixed_rows)
+    assert any(len(m) > 1 for m in mixes)  # some batches do mix source sizes
+    for b in batches:
+        assert b["obs"].dtype == torch.uint8 and tuple(b["obs"].shape[1:]) == (HISTORY, 3, *size)
+        assert b["obs_crop"].dtype == b["obs_scale"].dtype == torch.float32
+        assert b["obs"].is_shared()  # built in shared memory by the worker (batched) or the collate
+    for key, obs, crop, scale, mask in samples:
+        row = mixed_rows[key]
+        src = (row["image_height"], row["image_width"])
+        want_crop, want_scale = GEOMETRY[(src, size)]
+        assert crop.tolist() == list(want_crop), key
+        np.testing.assert_allclose(scale.numpy(), want_scale, rtol=1e-6)
+        for s in range(HISTORY):
+            img = obs[s].permute(1, 2, 0).numpy()
+            if mask[s]:
+                # bit-identical: the plain decode at its own size, resize_rgb (or linear) of it otherwise
+                np.testing.assert_array_equal(img, _expected_frame(row[f"obs_jpeg_{s}"], size), err_msg=f"{key} {s}")
+            else:
+                assert not img.any()
+
+
+def test_image_size_at_the_stored_size_changes_nothing(root, stored):
+    kw = dict(shuffle=True, seed=6, buffer_size=16, batch_size=BATCH, batched=True)
+    plain = list(DataLoader(ShardDataset(root, **kw), batch_size=None, num_workers=WORKERS))
+    sized = list(DataLoader(ShardDataset(root, image_size=SMALL_HW, **kw), batch_size=None, num_workers=WORKERS))
+    assert [b["key"] for b in sized] == [b["key"] for b in plain]
+    for a, b in zip(plain, sized, strict=True):
+        assert torch.equal(a["obs"], b["obs"])
+        assert (b["obs_crop"] == torch.tensor([0, 0, 224, 160.0])).all() and (b["obs_scale"] == 1).all()
+        assert torch.equal(a["obs_crop"], b["obs_crop"]) and torch.equal(a["obs_scale"], b["obs_scale"])
+    item = next(iter(ShardDataset(root, shuffle=False)))  # per sample, no image_size: the identity too
+    assert item["obs_crop"].tolist() == [0, 0, 224, 160] and item["obs_scale"].tolist() == [1, 1]
+
+
+def test_mixed_batch_without_image_size_names_it(mixed_root):
+    ds = ShardDataset(mixed_root, shuffle=False, batch_size=64, batched=True)  # one batch of every row
+    with pytest.raises(ConfigError, match=r"mixes image sizes \[\(160, 224\), \(360, 640\)\].*image_size=\(H, W\)"):
+        list(ds)
+
+
+def test_resume_is_exact_with_image_size(mixed_root):
+    kw = dict(shuffle=True, seed=0, buffer_size=16, batch_size=BATCH, batched=True, image_size=SMALL_HW)
+
+    def run(ds):
+        return [(list(b["key"]), b["obs"], b["obs_crop"]) for b in DataLoader(ds, batch_size=None, num_workers=WORKERS)]
+
+    full = run(ShardDataset(mixed_root, **kw))
+    # the same order as without image_size (the order needs no pixels)
+    unsized = ShardDataset(mixed_root, **{**kw, "image_size": None, "decode": False})
+    assert [k for k, _, _ in full] == _batched_keys(unsized, WORKERS)
+    for k in sorted({0, 1, len(full) // 2, len(full) - 1, len(full)}):
+        fresh = ShardDataset(mixed_root, **kw)
+        fresh.load_state_dict(ShardDataset(mixed_root, **kw).state_dict(sum(len(b[0]) for b in full[:k]), num_workers=WORKERS))
+        rest = run(fresh)
+        assert [b[0] for b in rest] == [b[0] for b in full[k:]], k
+        for (_, obs, crop), (_, want_obs, want_crop) in zip(rest, full[k:], strict=True):
+            assert torch.equal(obs, want_obs) and torch.equal(crop, want_crop), k
+
+
+def test_unknown_split_or_family_is_refused_naming_the_known_ones(root):
+    with pytest.raises(ConfigError, match=r"\[split\]: unknown split 'validation'; known splits: train, val, test"):
+        ShardDataset(root, "validation")
+    with pytest.raises(ConfigError, match=r"\[families\]: unknown families \['vidoe'\]; this dataset has \['sim'\], "
+                       r"known families: video, real, sim"):
+        ShardDataset(root, families=("sim", "vidoe"))
+    with pytest.raises(ConfigError, match=r"\[split/families\]: unknown split 'valid'.*unknown families \['Sim'\]"):
+        ShardDataset(root, "valid", families=("Sim",))  # every problem at once
+    # known names this dataset has no files for stay valid: 0 samples (test_empty_selection_yields_nothing)
+    assert len(ShardDataset(root, "test", families=("real",))) == 0
+    assert len(ShardDataset(root, families="sim")) == len(ShardDataset(root))  # one name, not its letters
+
+
+@pytest.mark.parametrize("bad, decode, match", [
+    ((160,), True, "not \\(height, width\\)"),
+    ((0, 224), True, "not \\(height, width\\)"),
+    ((160.0, 224), True, "not \\(height, width\\)"),
+    (160, True, "not \\(height, width\\)"),
+    ((160, 224), False, "decode=False"),
+])
+def test_bad_image_size_is_refused(root, bad, decode, match):
+    with pytest.raises(ConfigError, match=match):
+        ShardDataset(root, image_size=bad, decode=decode)

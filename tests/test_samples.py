@@ -1,5 +1,6 @@
 """Point-goal sample builder: frames, masks, goals and tags on constructed episodes."""
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -167,3 +168,37 @@ def test_stationary_spans_are_detected_when_the_episode_has_none(tmp_path):
     assert not ep.meta.tags
     stopped = {int(r["key"].split("/")[1]) for r in build_samples(ep, SampleSpec(), "train") if "stationary" in r["tags"]}
     assert stopped == set(range(10, 21))
+
+
+def test_benchmark_turn_and_detour_tags_from_the_geometry(tmp_path):
+    # 20 m along +x, a left corner, 40 m along +y, at 1 m/s; every goal 30 m of path ahead.
+    s = np.arange(601) / 10.0
+    ep = _episode(tmp_path, np.minimum(s, 20.0), np.maximum(s - 20.0, 0.0), np.where(s < 20.0, 0.0, np.pi / 2))
+    spec = SampleSpec(goal_min_m=30.0, goal_max_m=30.0, arrived_share=0.0)
+    recs = {int(r["key"].split("/")[1]): r for r in build_samples(ep, spec, "train")}
+
+    def has(j, tag):
+        return tag in recs[j]["tags"]
+
+    # Anchor 0: last waypoint (5, 0), goal (20, 10): 27 degrees apart, neither.
+    assert not has(0, "turn") and not has(0, "detour")
+    # Anchor 10: last waypoint (5, 0), goal (10, 20): 63 degrees, a detour on a straight walk.
+    assert has(10, "detour") and not has(10, "turn") and not has(10, "turning")
+    # Anchor 16: last waypoint (4, 1) 14 degrees off ahead, goal (4, 26): a detour; the heading turns.
+    assert has(16, "detour") and not has(16, "turn") and has(16, "turning")
+    # Anchor 18: last waypoint (2, 3), 56 degrees off ahead: a turn; goal (2, 28) 30 degrees from it.
+    assert has(18, "turn") and not has(18, "detour") and has(18, "turning")
+    # Anchor 30, after the corner: straight ahead to the goal.
+    assert not has(30, "turn") and not has(30, "detour")
+    # Anchor 57: the last waypoints are masked (episode end): no geometric tag at all.
+    assert recs[57]["future_mask"][-1] is False and not has(57, "turn") and not has(57, "detour")
+    for r in recs.values():
+        assert r["tags"] == sorted(set(r["tags"])) and all(re.fullmatch(r"[a-z0-9_]+", t) for t in r["tags"])
+        last, goal = np.array(r["future_xy_m"][-1]), np.array(r["goal_xy_m"])
+        ahead = np.degrees(abs(np.arctan2(last[1], last[0])))
+        apart = np.degrees(abs(np.arctan2(last[0] * goal[1] - last[1] * goal[0], last @ goal)))
+        far = r["future_mask"][-1] and np.hypot(*last) >= 1.0
+        assert ("turn" in r["tags"]) == bool(far and ahead > 20.0)
+        assert ("detour" in r["tags"]) == bool(far and np.hypot(*goal) >= 1.0 and apart > 45.0)
+    again = [r["tags"] for r in build_samples(ep, spec, "train")]
+    assert again == [r["tags"] for r in recs.values()]

@@ -85,3 +85,22 @@ def resize_rgb(rgb: np.ndarray, width: int, height: int, crop_to_aspect: bool = 
     """Centre-crop [H, W, 3] to the output aspect (optional) and resize with area interpolation."""
     x0, y0, cw, ch, ow, oh = resize_geometry(rgb.shape[1], rgb.shape[0], width, height, crop_to_aspect)
     return cv2.resize(np.ascontiguousarray(rgb[y0 : y0 + ch, x0 : x0 + cw]), (ow, oh), interpolation=cv2.INTER_AREA)
+
+
+def resize_rgb_into(rgb: np.ndarray, out: np.ndarray, crop_to_aspect: bool = True) -> tuple[int, int, int, int]:
+    """Centre-crop [H, W, 3] to the aspect of `out` [h, w, 3] (optional) and resize into `out`.
+
+    Area interpolation when shrinking (both sides of the crop at least those of `out`: the same
+    pixels as `resize_rgb`), linear when enlarging (area would replicate pixels there). `out` must be
+    C-contiguous uint8; nothing else is allocated but the resize's own scratch.
+
+    Returns:
+        (x0, y0, crop_w, crop_h) of the crop, in source pixels.
+    """
+    oh, ow = out.shape[:2]
+    x0, y0, cw, ch, _, _ = resize_geometry(rgb.shape[1], rgb.shape[0], ow, oh, crop_to_aspect)
+    interpolation = cv2.INTER_AREA if ow <= cw and oh <= ch else cv2.INTER_LINEAR
+    got = cv2.resize(rgb[y0 : y0 + ch, x0 : x0 + cw], (ow, oh), dst=out, interpolation=interpolation)
+    if got is not out:  # OpenCV allocated instead (an `out` it cannot write into): copy, never drop it
+        out[...] = got
+    return x0, y0, cw, ch

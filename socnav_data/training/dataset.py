@@ -25,10 +25,11 @@ import torch
 from torch.utils.data import IterableDataset, get_worker_info
 
 from ..errors import ConfigError
-from ..io.images import set_threads
+from ..io.images import resize_geometry, resize_rgb_into, set_threads
 from ..io.jpeg import decode_rgb
 from ..io.shards import read_row_group, row_group_sizes, table_columns
 from ..manifest import MANIFEST_NAME
+from ..splits import SPLITS
 
 _ARRAYS = {
     "history_xy_m": torch.float32,
@@ -43,6 +44,7 @@ _ARRAYS = {
     "goal_arrived": torch.bool,
 }
 _IMAGES = [f"obs_jpeg_{k}" for k in range(6)]
+FAMILIES = ("video", "real", "sim")  # the families the pipelines write (a manifest may name others)
 # Slots of the shared state tensor; then one slot per worker: the resume generation it last finished.
 _EPOCH, _START, _SEED, _SEEN_WORKERS, _SAVED_WORKERS, _GENERATION, _RESUMED_WORKERS, _LAST_START, _SLOTS = range(9)
 _MAX_WORKERS = 256
@@ -53,23 +55,37 @@ class ShardDataset(IterableDataset):
 
     Args:
         root: dataset folder holding `_manifest.json` and the shards.
-        split: "train", "val" or "test".
+        split: "train", "val" or "test"; another name raises `ConfigError`. A known split with no
+            files in this dataset (or none of `families`) is valid and yields 0 samples.
         shuffle: shuffle units and rows (train); off gives file order.
         buffer_size: rows held in the shuffle buffer (references only; data are read per row group).
         seed: base seed; the epoch is mixed in, so each epoch has its own order.
         decode: decode JPEGs to uint8 tensors [6, 3, H, W] (masked slots are zeros); else raw bytes.
         rank, world_size: for distributed training, each rank reads a disjoint set of row groups.
-        families: keep only these families (None: all).
+        families: keep only these families (None: all). A name that is neither a family of the
+            manifest nor one of `FAMILIES` (video, real, sim) raises `ConfigError`; a known family
+            that this dataset lacks is valid and yields 0 samples.
         batch_size, drop_last: the DataLoader's (workers yield whole batches in turn; resuming replays
             that interleaving, so it needs them).
         batched: yield whole batches of `batch_size` built in the worker (use `DataLoader(ds,
             batch_size=None)`): JPEGs are decoded straight into one shared-memory batch tensor, with
-            no per-sample tensors and no collate copy. All images of a batch must share one size.
+            no per-sample tensors and no collate copy. Without `image_size` all images of a batch
+            must share one size (`ConfigError` otherwise).
+        image_size: (height, width) in pixels of every `obs` yielded (None: each sample's stored
+            size). A frame of another size is centre-cropped to the target aspect ratio, then resized
+            with area interpolation when shrinking and linear when enlarging (`io.images.
+            resize_rgb_into`). Frames already at that size are decoded straight into the output, as
+            without it. Needs `decode`.
 
     Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg`, a list of 6 bytes), the arrays of `_ARRAYS`
     (float32 positions in metres, bool masks, int64 stamps), and `key`. Batched: the same with a
     leading batch dimension and `key` a list. `obs` is a channels-last view (memory [..., H, W, 3],
-    as decoded): `obs.float()` or a conv layer takes it as it is.
+    as decoded): `obs.float()` or a conv layer takes it as it is. With `decode`, also what was done to
+    the frames, for adjusting intrinsics (the 6 frames of a sample share one source size):
+    `obs_crop` float32 [4], (x0, y0, crop_w, crop_h) in source pixels, and `obs_scale` float32 [2],
+    (sx, sy) = (W / crop_w, H / crop_h); (0, 0, w, h) and (1, 1) for a frame left as it is. Then
+    fx' = fx * sx, cx' = (cx - x0) * sx (likewise fy, cy), with pixel corners at integer coordinates
+    (a centred principal point is cx = w / 2).
     """
 
     def __init__(
@@ -87,10 +103,15 @@ class ShardDataset(IterableDataset):
         batch_size: int = 1,
         drop_last: bool = False,
         batched: bool = False,
+        image_size: tuple[int, int] | None = None,
     ) -> None:
         super().__init__()
         self.root = Path(root)
         manifest = json.loads((self.root / MANIFEST_NAME).read_text())
+        if isinstance(families, str):  # families="sim" means ("sim",), not the letters s, i, m
+            families = (families,)
+        _check_selection(self.root, split, families, {f["family"] for f in manifest["files"]})
+        self.image_size = _check_image_size(image_size, decode)
         files = [f for f in manifest["files"] if f["split"] == split and (families is None or f["family"] in families)]
         self.units: list[tuple[str, int, int]] = []  # (file, row group, rows)
         for f in sorted(files, key=lambda f: f["path"]):
@@ -314,10 +335,13 @@ class ShardDataset(IterableDataset):
         if not self.decode:
             out["obs_jpeg"] = jpegs
             return out
-        h, w = int(cols["image_height"][r]), int(cols["image_width"][r])
+        src = int(cols["image_height"][r]), int(cols["image_width"][r])
+        h, w = self.image_size or src
         obs = np.empty((len(jpegs), h, w, 3), dtype=np.uint8)
-        self._decode_into(obs, jpegs, out["key"])
+        crop, scale = self._fill(obs, jpegs, out["key"], src, {})
         out["obs"] = torch.from_numpy(obs).permute(0, 3, 1, 2)
+        out["obs_crop"] = torch.tensor(crop, dtype=torch.float32)
+        out["obs_scale"] = torch.tensor(scale, dtype=torch.float32)
         return out
 
     def _batch(self, refs: list[tuple[dict[str, Any], int]]) -> dict[str, Any]:
@@ -328,17 +352,48 @@ class ShardDataset(IterableDataset):
         if not self.decode:
             out["obs_jpeg"] = [[cols[name][r] for name in _IMAGES] for cols, r in refs]
             return out
-        sizes = {(int(cols["image_height"][r]), int(cols["image_width"][r])) for cols, r in refs}
-        if len(sizes) > 1:
-            raise ConfigError(None, "image_height/image_width", f"batch mixes image sizes {sorted(sizes)}",
-                              "use batched=False with a collate that resizes, or one image size per dataset")
-        (h, w), = sizes
+        srcs = [(int(cols["image_height"][r]), int(cols["image_width"][r])) for cols, r in refs]
+        if self.image_size is None and len(set(srcs)) > 1:
+            sizes = sorted(set(srcs))
+            raise ConfigError(self.root, "image_height/image_width", f"batch mixes image sizes {sizes} (height, width)",
+                              f"pass image_size=(H, W), e.g. image_size={sizes[0]}, to bring every frame to one size")
+        h, w = self.image_size or srcs[0]
         obs = _shared_uint8((n, len(_IMAGES), h, w, 3))
         view = obs.numpy()
+        crops, scales = np.empty((n, 4), dtype=np.float32), np.empty((n, 2), dtype=np.float32)
+        scratch: dict[tuple[int, int], np.ndarray] = {}
         for i, (cols, r) in enumerate(refs):
-            self._decode_into(view[i], [cols[name][r] for name in _IMAGES], out["key"][i])
+            crops[i], scales[i] = self._fill(view[i], [cols[name][r] for name in _IMAGES], out["key"][i], srcs[i], scratch)
         out["obs"] = obs.permute(0, 1, 4, 2, 3)
+        out["obs_crop"], out["obs_scale"] = torch.from_numpy(crops), torch.from_numpy(scales)
         return out
+
+    @staticmethod
+    def _fill(obs: np.ndarray, jpegs: list[bytes], key: str, src: tuple[int, int],
+              scratch: dict[tuple[int, int], np.ndarray]) -> tuple[tuple[float, ...], tuple[float, float]]:
+        """Decode one sample's frames of source size `src` (height, width) into obs [6, H, W, 3].
+
+        At that size straight in; else each through a decode buffer (`scratch`, one per source size,
+        reused) and a crop and resize into its slot.
+
+        Returns:
+            (x0, y0, crop_w, crop_h), (sx, sy): the crop in source pixels and the scale applied.
+        """
+        (h, w), (oh, ow) = src, obs.shape[1:3]
+        if (h, w) == (oh, ow):
+            ShardDataset._decode_into(obs, jpegs, key)
+            return (0.0, 0.0, float(w), float(h)), (1.0, 1.0)
+        x0, y0, cw, ch, _, _ = resize_geometry(w, h, ow, oh)
+        buf = scratch.get(src)
+        if buf is None:
+            buf = scratch[src] = np.empty((h, w, 3), dtype=np.uint8)
+        for k, data in enumerate(jpegs):
+            if data:
+                decode_rgb(data, out=buf, where=f"{key} obs_jpeg_{k}")
+                resize_rgb_into(buf, obs[k])
+            else:
+                obs[k] = 0
+        return (float(x0), float(y0), float(cw), float(ch)), (ow / cw, oh / ch)
 
     @staticmethod
     def _decode_into(obs: np.ndarray, jpegs: list[bytes], key: str) -> None:
@@ -348,6 +403,38 @@ class ShardDataset(IterableDataset):
                 decode_rgb(data, out=obs[k], where=f"{key} obs_jpeg_{k}")
             else:
                 obs[k] = 0
+
+
+def _check_selection(root: Path, split: str, families: tuple[str, ...] | None, present: set[str]) -> None:
+    """Refuse an unknown split or family name (a typo would otherwise select nothing), all at once."""
+    problems, fields = [], []
+    if split not in SPLITS:
+        problems.append(f"unknown split {split!r}; known splits: {', '.join(SPLITS)}")
+        fields.append("split")
+    unknown = [f for f in families or () if f not in present and f not in FAMILIES]
+    if unknown:
+        problems.append(f"unknown families {unknown}; this dataset has {sorted(present)}, "
+                        f"known families: {', '.join(FAMILIES)}")
+        fields.append("families")
+    if problems:
+        raise ConfigError(root / MANIFEST_NAME, "/".join(fields), "; ".join(problems))
+
+
+def _positive_int(v: object) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0
+
+
+def _check_image_size(size: tuple[int, int] | None, decode: bool) -> tuple[int, int] | None:
+    """`image_size` as (height, width) ints; refuse anything else, and a size without decoding."""
+    if size is None:
+        return None
+    if not isinstance(size, (tuple, list)) or len(size) != 2 or not all(_positive_int(v) for v in size):
+        raise ConfigError(None, "image_size", f"{size!r} is not (height, width) in positive pixels",
+                          "e.g. image_size=(160, 224)")
+    if not decode:
+        raise ConfigError(None, "image_size", "image_size resizes decoded frames, but decode=False",
+                          "drop image_size or decode the frames")
+    return int(size[0]), int(size[1])
 
 
 def _shared_uint8(shape: tuple[int, ...]) -> torch.Tensor:

@@ -1,0 +1,387 @@
+"""The training loop, top to bottom (STYLE.md 12, after nanoGPT's train.py): config, data, model, optimizer, one loop.
+
+    train(spec, [dataset, ...], run_dir) -> TrainResult
+
+- **Data**: one stream per (dataset, family) of the `train` split (`ShardDataset`, batched, one image
+  size); each step draws its stream from the family weights with a generator seeded by (seed, step),
+  so the order needs no state but the streams' positions.
+- **Normalisation**: waypoint and goal statistics from the training shards (`dataset_stats`), saved
+  with the run and reused by `--init` (a fine-tuned model keeps the statistics it was trained with).
+- **Optimisation**: AdamW (betas 0.9/0.95, weight decay 0.1 on matrices), linear warmup then cosine
+  decay, gradient clipping, bf16 autocast where the device supports it (CUDA with bf16).
+- **Determinism and exact resume**: every random draw of a step comes from generators seeded by
+  (seed, step); a checkpoint (`checkpoints/step_NNNNNN/`: `model.safetensors`, `state.pt` with the
+  optimizer and every stream's position) is all a resume needs, so 10 steps + resume + 10 steps gives
+  the weights of 20 steps.
+- **Records**: `metrics.jsonl` (a line per step), `curves.png`.
+A NaN or infinite loss stops the run (`TrainingError`, naming the step and the batch's keys); the last
+good checkpoint stays.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from ..config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt, Seed
+from ..errors import SocnavError
+from ..io.shards import read_columns
+from ..manifest import read_manifest, write_json_atomic
+from .dataset import ShardDataset
+from .model import ModelSpec, Normaliser, Policy, count_parameters
+
+log = logging.getLogger(__name__)
+FAMILIES = ("video", "sim", "real")
+CHECKPOINTS = "checkpoints"
+LAST = "last_checkpoint.json"
+RUN_RECORD = "run.json"
+
+
+class TrainingError(SocnavError):
+    """Training cannot start or go on (no data, a checkpoint that does not fit, a NaN loss)."""
+
+    code = "training_failed"
+
+
+@dataclass(frozen=True)
+class OptimSpec:
+    lr: PositiveFloat = 1e-3
+    min_lr_ratio: NonNegativeFloat = 0.1  # cosine decay down to lr * this
+    warmup_steps: NonNegativeInt = 20
+    weight_decay: NonNegativeFloat = 0.1
+    betas: tuple[NonNegativeFloat, NonNegativeFloat] = (0.9, 0.95)
+    grad_clip: PositiveFloat = 1.0
+
+
+@dataclass(frozen=True)
+class FamilyWeights:
+    """How often each family's batches are drawn (0: not used); within a family, by dataset size."""
+
+    video: NonNegativeFloat = 1.0
+    sim: NonNegativeFloat = 1.0
+    real: NonNegativeFloat = 1.0
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    model: ModelSpec = field(default_factory=ModelSpec)
+    optim: OptimSpec = field(default_factory=OptimSpec)
+    families: FamilyWeights = field(default_factory=FamilyWeights)
+    steps: PositiveInt = 300
+    batch_size: PositiveInt = 32
+    image_height: PositiveInt = 80  # every observation is brought to this size (loader: crop to aspect, resize)
+    image_width: PositiveInt = 112
+    freeze: tuple[Literal["vision", "waypoints", "fusion", "action", "arrived"], ...] = ()
+    arrived_weight: NonNegativeFloat = 0.1
+    checkpoint_every: PositiveInt = 100
+    keep_checkpoints: PositiveInt = 2
+    num_workers: NonNegativeInt = 0  # loader processes per stream (0: in the training process)
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    seed: Seed = 0
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    run_dir: Path
+    step: int  # steps done
+    last_loss: float
+    parameters: int
+    samples_per_s: float
+    resumed_from: int  # the step a resume started at (0: a fresh run)
+
+
+# -- data ---------------------------------------------------------------------------------------------
+class _Stream:
+    """Endless batches of one family of one dataset, epoch after epoch, with its resumable position."""
+
+    def __init__(self, root: Path, family: str, spec: TrainSpec, seed: int) -> None:
+        self.name = f"{root.name}:{family}"
+        self.ds = ShardDataset(root, "train", shuffle=True, seed=seed, families=(family,), batch_size=spec.batch_size,
+                               batched=True, image_size=(spec.image_height, spec.image_width))
+        self.samples = sum(n for _, _, n in self.ds.units)
+        self.workers = spec.num_workers
+        self.epoch, self.seen = 0, 0  # `seen`: samples of the current pass (a resumed pass counts from 0)
+        self._it: Iterator[dict[str, Any]] | None = None
+
+    def next(self) -> dict[str, Any]:
+        while True:
+            if self._it is None:
+                self.ds.set_epoch(self.epoch)
+                self._it = iter(DataLoader(self.ds, batch_size=None, num_workers=self.workers))
+            try:
+                batch = next(self._it)
+            except StopIteration:
+                self._it, self.epoch, self.seen = None, self.epoch + 1, 0
+                continue
+            self.seen += len(batch["key"])
+            return batch
+
+    def state(self) -> dict[str, Any]:
+        return self.ds.state_dict(self.seen, num_workers=self.workers)
+
+    def load(self, state: dict[str, Any]) -> None:
+        self.ds.load_state_dict(state)
+        self.epoch, self.seen, self._it = int(state["epoch"]), 0, None
+
+
+def _streams(spec: TrainSpec, data: list[Path]) -> tuple[list[_Stream], np.ndarray]:
+    """The non-empty (dataset, family) streams of the train split and their draw probabilities."""
+    streams: list[_Stream] = []
+    for i, root in enumerate(data):
+        manifest = read_manifest(root)
+        fams = sorted({f["family"] for f in manifest["files"] if f["split"] == "train"})
+        for fam in fams:
+            if getattr(spec.families, fam, 0.0) > 0:
+                s = _Stream(root, fam, spec, spec.seed * 1000 + i * 10 + FAMILIES.index(fam))
+                if s.samples:
+                    streams.append(s)
+    if not streams:
+        raise TrainingError(None, "families", f"no training samples in {', '.join(map(str, data))} for the families "
+                            f"weighted {asdict(spec.families)}", "check the datasets' train split and the family weights")
+    per_family: dict[str, int] = {}
+    for s in streams:
+        fam = s.name.rsplit(":", 1)[1]
+        per_family[fam] = per_family.get(fam, 0) + s.samples
+    w = np.array([getattr(spec.families, s.name.rsplit(":", 1)[1]) * s.samples / per_family[s.name.rsplit(":", 1)[1]]
+                  for s in streams])
+    return streams, w / w.sum()
+
+
+def dataset_stats(data: list[Path], families: tuple[str, ...] = FAMILIES) -> Normaliser:
+    """Waypoint and goal statistics (mean, std per component, metres) over the valid waypoints of the
+    training shards; images keep the fixed normalisation of `Normaliser`."""
+    xy: list[np.ndarray] = []
+    goal: list[np.ndarray] = []
+    for root in data:
+        for f in read_manifest(root)["files"]:
+            if f["split"] != "train" or f["family"] not in families:
+                continue
+            cols = read_columns(root / f["path"], ["future_xy_m", "future_mask", "goal_xy_m"])
+            fut = np.asarray(cols["future_xy_m"], dtype=np.float64).reshape(-1, 5, 2)
+            mask = np.asarray(cols["future_mask"], dtype=bool).reshape(-1, 5)
+            xy.append(fut[mask])
+            goal.append(np.asarray(cols["goal_xy_m"], dtype=np.float64).reshape(-1, 2))
+    if not xy or not sum(a.shape[0] for a in xy):
+        raise TrainingError(None, None, "no training waypoints to compute statistics from")
+    pts, gs = np.concatenate(xy), np.concatenate(goal)
+
+    def pair(v: np.ndarray) -> tuple[float, float]:
+        return (round(float(v[0]), 6), round(float(v[1]), 6))
+
+    return Normaliser(xy_mean=pair(pts.mean(0)), xy_std=pair(np.maximum(pts.std(0), 1e-3)),
+                      goal_mean=pair(gs.mean(0)), goal_std=pair(np.maximum(gs.std(0), 1e-3)),
+                      extra={"waypoints": float(pts.shape[0]), "samples": float(gs.shape[0])})
+
+
+def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+# -- checkpoints --------------------------------------------------------------------------------------
+def checkpoint_dir(path: Path) -> Path:
+    """A checkpoint folder, or a run folder's last checkpoint."""
+    path = Path(path)
+    if (path / "model.safetensors").is_file():
+        return path
+    if (path / LAST).is_file():
+        return path / json.loads((path / LAST).read_text())["path"]
+    raise TrainingError(path, None, "is neither a checkpoint folder (model.safetensors) nor a run folder with a checkpoint",
+                        "pass RUN/checkpoints/step_NNNNNN or a run folder that `socnav train` wrote")
+
+
+def load_weights(model: Policy, ckpt: Path) -> None:
+    """Weights of a checkpoint into `model`; `TrainingError` naming the first key that does not fit."""
+    try:
+        weights = load_file(str(Path(ckpt) / "model.safetensors"))
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise TrainingError(ckpt, "model.safetensors", f"cannot read: {exc}") from exc
+    own = model.state_dict()
+    for key, t in own.items():
+        if key not in weights:
+            raise TrainingError(ckpt, key, "missing from the checkpoint: it comes from another model",
+                                "use a checkpoint of the same model kind and size (its run.json says which)")
+        if tuple(weights[key].shape) != tuple(t.shape):
+            raise TrainingError(ckpt, key, f"shape {tuple(weights[key].shape)} in the checkpoint, {tuple(t.shape)} "
+                                "in this model: another model shape", "set the same model.* sizes as the checkpoint's run")
+    if extra := sorted(set(weights) - set(own)):
+        raise TrainingError(ckpt, extra[0], f"{len(extra)} weight(s) this model does not have: another model kind")
+    model.load_state_dict(weights)
+
+
+def _save(run_dir: Path, model: Policy, opt: torch.optim.Optimizer, step: int, streams: list[_Stream],
+          keep: int) -> None:
+    """Checkpoint `step` atomically (a temporary folder renamed), point `last_checkpoint.json` at it,
+    and keep the `keep` newest."""
+    root = run_dir / CHECKPOINTS
+    name = f"step_{step:06d}"
+    tmp = root / f".{name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_file({k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+    torch.save({"step": step, "optimizer": opt.state_dict(), "streams": [s.state() for s in streams]}, tmp / "state.pt")
+    shutil.rmtree(root / name, ignore_errors=True)
+    tmp.rename(root / name)
+    write_json_atomic(run_dir / LAST, {"path": f"{CHECKPOINTS}/{name}", "step": step})
+    for old in sorted(p for p in root.glob("step_*") if p.is_dir())[:-keep]:
+        shutil.rmtree(old)
+
+
+# -- schedule -----------------------------------------------------------------------------------------
+def learning_rate(o: OptimSpec, step: int, steps: int) -> float:
+    """Linear warmup over `warmup_steps`, then cosine decay to `lr * min_lr_ratio` at `steps`."""
+    if step < o.warmup_steps:
+        return o.lr * (step + 1) / o.warmup_steps
+    progress = (step - o.warmup_steps) / max(1, steps - o.warmup_steps)
+    return o.lr * (o.min_lr_ratio + (1 - o.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
+
+
+def _autocast(spec: TrainSpec, device: torch.device) -> tuple[bool, torch.dtype]:
+    """bf16 autocast where the device supports it ("auto": CUDA with bf16; CPU bf16 is slower than fp32 here)."""
+    if spec.precision == "fp32":
+        return False, torch.float32
+    if device.type == "cuda" and torch.cuda.is_bf16_supported():
+        return True, torch.bfloat16
+    return spec.precision == "bf16", torch.bfloat16
+
+
+def _step_seed(seed: int, step: int) -> int:
+    return (seed * 1_000_003 + step * 7919 + 1) % (2**63)
+
+
+# -- the loop -----------------------------------------------------------------------------------------
+def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cpu", init: Path | None = None,
+          stop_after: int | None = None, progress: bool = True) -> TrainResult:
+    """Train (or resume) the policy of `spec` on the `train` split of `data` into `run_dir`.
+
+    Args:
+        spec: the run's config (its model, optimiser, family weights, steps ...).
+        data: sample datasets (folders with `_manifest.json`).
+        run_dir: the run folder: resumed from its last checkpoint when it has one.
+        device: "cpu" or "cuda" (or "cuda:N").
+        init: a checkpoint (or run folder) whose weights and statistics start a fresh run (`--init`).
+        stop_after: stop (with a checkpoint) once this many steps are done: an interruption on purpose.
+
+    Returns:
+        TrainResult with the steps done and the last loss.
+    """
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise TrainingError(None, "--device", "cuda asked for but no CUDA device is available", "use --device cpu")
+    torch.manual_seed(spec.seed)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resume = (run_dir / LAST).is_file()
+    if resume:
+        norm = normaliser_of(run_dir)
+    elif init is not None:
+        norm = normaliser_of(checkpoint_dir(init).parents[1])
+    else:
+        norm = dataset_stats(data)
+    model = Policy(spec.model, norm)
+    if init is not None and not resume:
+        load_weights(model, checkpoint_dir(init))
+    model.freeze(spec.freeze)
+    model.to(dev)
+    streams, probs = _streams(spec, data)
+    opt = torch.optim.AdamW(model.parameter_groups(spec.optim.weight_decay), lr=spec.optim.lr, betas=spec.optim.betas)
+    start = 0
+    if resume:
+        ckpt = checkpoint_dir(run_dir)
+        load_weights(model, ckpt)
+        state = torch.load(ckpt / "state.pt", map_location=dev, weights_only=True)
+        opt.load_state_dict(state["optimizer"])
+        if len(state["streams"]) != len(streams):
+            raise TrainingError(ckpt, "streams", f"saved with {len(state['streams'])} data streams, this run has "
+                                f"{len(streams)}: the datasets changed", "rerun with the same DATA, or --overwrite")
+        for s, st in zip(streams, state["streams"], strict=True):
+            s.load(st)
+        start = int(state["step"])
+        _truncate_metrics(run_dir / "metrics.jsonl", start)
+    else:
+        write_json_atomic(run_dir / RUN_RECORD, {"spec": asdict(spec), "normaliser": asdict(norm),
+                                                 "parameters": count_parameters(model),
+                                                 "data": [str(p) for p in data],
+                                                 "streams": [{"name": s.name, "samples": s.samples, "p": round(float(p), 6)}
+                                                             for s, p in zip(streams, probs, strict=True)]})
+    use_amp, amp_dtype = _autocast(spec, dev)
+    end = spec.steps if stop_after is None else min(spec.steps, stop_after)
+    bar = tqdm(total=spec.steps, initial=start, desc="train", unit="step", disable=None if progress else True, leave=False)
+    metrics = open(run_dir / "metrics.jsonl", "a")  # noqa: SIM115 (closed in finally)
+    last_loss, t0, samples = float("nan"), time.perf_counter(), 0
+    try:
+        model.train()
+        for step in range(start, end):
+            lr = learning_rate(spec.optim, step, spec.steps)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            pick = int(np.random.default_rng([spec.seed, step]).choice(len(streams), p=probs))
+            batch = to_device(streams[pick].next(), dev)
+            gen = torch.Generator(device=dev).manual_seed(_step_seed(spec.seed, step))
+            with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
+                out = model.loss(batch, gen, spec.arrived_weight)
+            loss = out["loss"]
+            if not torch.isfinite(loss):
+                keys = batch["key"][:8]
+                raise TrainingError(run_dir, "loss", f"{float(loss.detach())} at step {step} (batch of {streams[pick].name}: "
+                                    f"{', '.join(keys)}{' ...' if len(batch['key']) > 8 else ''})",
+                                    "the last good checkpoint is kept; lower optim.lr or check these samples")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), spec.optim.grad_clip))
+            opt.step()
+            last_loss = float(loss.detach())
+            samples += len(batch["key"])
+            rate = samples / max(time.perf_counter() - t0, 1e-9)
+            row = {"step": step + 1, "loss": round(last_loss, 6), "main": round(float(out["main"].detach()), 6),
+                   "arrived": round(float(out["arrived"].detach()), 6), "lr": lr, "grad_norm": round(grad_norm, 4),
+                   "stream": streams[pick].name, "samples_per_s": round(rate, 1)}
+            metrics.write(json.dumps(row) + "\n")
+            bar.update(1)
+            bar.set_postfix(loss=f"{last_loss:.3f}")
+            if (step + 1) % spec.checkpoint_every == 0 or step + 1 == end:
+                metrics.flush()
+                _save(run_dir, model, opt, step + 1, streams, spec.keep_checkpoints)
+    finally:
+        metrics.close()
+        bar.close()
+    done = max(end, start)
+    from ..plots import training_curves
+
+    training_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
+    return TrainResult(run_dir, done, last_loss, count_parameters(model), samples / max(time.perf_counter() - t0, 1e-9), start)
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Keep the metric lines of the steps a resumed checkpoint holds (later ones were lost with the run)."""
+    if not path.is_file():
+        return
+    keep = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= step]
+    path.write_text("".join(line + "\n" for line in keep))
+
+
+def normaliser_of(run_dir: Path) -> Normaliser:
+    """The statistics a run was trained with (its run.json)."""
+    rec = run_record(run_dir)["normaliser"]
+    return Normaliser(**{k: tuple(v) if isinstance(v, list) else v for k, v in rec.items()})
+
+
+def run_record(run_dir: Path) -> dict[str, Any]:
+    """A run's `run.json` (spec, statistics, data), or `TrainingError`."""
+    path = Path(run_dir) / RUN_RECORD
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise TrainingError(run_dir, RUN_RECORD, f"cannot read: {exc}", "pass a folder written by socnav train") from exc
