@@ -24,8 +24,13 @@ VIDEOS ?= videos
 FRAMES ?= data/frames
 VIDEO_EPISODES ?= data/video_episodes
 VIDEO_ARGS ?=
+TRAIN_DATA ?= $(DEMO_OUT)/samples
+RUN ?= data/runs/tiny
+TRAIN_PRESET ?= tiny
+TRAIN_ARGS ?=
+EVAL_OUT ?= $(RUN)/eval
 
-.PHONY: help setup demo test test-slow logs sim video samples validate bench lint clean
+.PHONY: help setup demo test test-slow logs sim video samples validate train evaluate bench lint clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -73,6 +78,12 @@ samples: setup  ## stage build_samples: EPISODES -> SAMPLES shards
 
 validate: setup  ## stage validate_shards on DATA (default: the demo's shards)
 	$(BIN)/socnav validate $(DATA) --workers $(WORKERS)
+
+train: setup  ## stage train: TRAIN_DATA shards -> RUN (TRAIN_PRESET tiny|small|regression|pretrain|finetune, TRAIN_ARGS e.g. --steps 2000 --device cuda)
+	$(BIN)/socnav train $(TRAIN_DATA) --out $(RUN) --preset $(TRAIN_PRESET) $(TRAIN_ARGS)
+
+evaluate: setup  ## stage evaluate: RUN on the test split of TRAIN_DATA -> EVAL_OUT (metrics.json, table.md, predictions.parquet)
+	$(BIN)/socnav evaluate $(RUN) $(TRAIN_DATA) --out $(EVAL_OUT)
 
 bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM)
 	$(BIN)/python bench/shards.py; s=$$?; $(BIN)/python bench/validate.py || s=1; $(BIN)/python bench/convert_logs.py || s=1; \

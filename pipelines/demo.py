@@ -32,7 +32,8 @@ from socnav_data.synthetic import WalkSpec, make_episode
 from socnav_data.validate import validate
 from socnav_data.video.synthetic import StreetSpec, write_street_video
 
-from . import build_samples, convert_logs, extract_frames, plan_trajectories, reconstruct_sfm
+from . import build_samples, convert_logs, evaluate, extract_frames, plan_trajectories, reconstruct_sfm
+from . import train as train_stage
 from ._stage import StageResult
 
 STAGE = "demo"
@@ -40,6 +41,9 @@ STAMP = "_demo.json"  # the spec a folder of demo inputs was generated from: onl
 
 
 DEMO_STREET = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at_s=10.0)
+# Seconds, not minutes: small observations and few steps (the mechanics, not a useful policy).
+DEMO_TRAIN = replace(train_stage.PRESETS["tiny"], steps=40, batch_size=16, image_height=48, image_width=64,
+                     checkpoint_every=40, optim=replace(train_stage.PRESETS["tiny"].optim, warmup_steps=5))
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,8 @@ class Config:
     samples: build_samples.Config = field(
         default_factory=lambda: replace(build_samples.PRESETS["small"], splits=SplitSpec(0.5, 0.25, 0.25, seed=1))
     )
+    # A short training run of the tiny policy on the shards, then its evaluation (None: left out).
+    train: train_stage.Config | None = field(default_factory=lambda: DEMO_TRAIN)
 
 
 PRESETS = {
@@ -182,6 +188,16 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
     plan_report = validate(out_dir / "sim" / "trajectories", progress=False)
     if not plan_report.ok:
         raise ValidationFailed(out_dir / "sim" / "trajectories", plan_report.problems)
+    learnt = ""
+    if cfg.train is not None:
+        trained = train_stage.run(cfg.train, [out_dir / "samples"], out_dir / "run", overwrite=overwrite, check_images="skip",
+                                  progress=progress)
+        split = "test" if built.counts["by_split"].get("test") else "val"
+        scored = evaluate.run(out_dir / "run", [out_dir / "samples"], out_dir / "eval", split=split, overwrite=overwrite,
+                              progress=progress)
+        m = scored.manifest["stats"]["metrics"]
+        learnt = (f"; train: steps={trained.counts['steps']} -> eval on {split}: MAOE all={m['maoe_all']:.1f} deg "
+                  f"(constant velocity {m['cv_all']:.1f}, straight to goal {m['sg_all']:.1f}; {out_dir / 'eval' / 'table.md'})")
     secs = time.perf_counter() - t0
     c = built.counts
     tags = " ".join(f"{k}={v}" for k, v in c.get("by_tag", {}).items())
@@ -191,7 +207,7 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         f"demo: episodes={built.manifest['stats']['episodes']}{logs} samples={c['total']} "
         + " ".join(f"{k}={v}" for k, v in c["by_split"].items())
         + f" files={report.files} valid=yes [{tags}]; sim: standard={planned.counts['by_tag']['standard']} "
-        f"recovery={planned.counts['by_tag']['recovery']} valid=yes in {secs:.1f}s -> {out_dir / 'samples'} "
+        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{learnt} in {secs:.1f}s -> {out_dir / 'samples'} "
         f"(pictures: {preview}, {out_dir / 'sim' / 'trajectories' / 'city' / 'plan.png'})"
     )
     return StageResult(STAGE, out_dir, built.skipped, c, summary, built.manifest)
