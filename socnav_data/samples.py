@@ -34,6 +34,8 @@ from .config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt
 from .episode import MAX_GAP_S, Episode
 from .errors import ConfigError, EpisodeError, FrameError, FrameSizeError
 from .geometry import NS_PER_S, Pose2D, stationary_spans, to_robot_frame, wrap_angle
+from .io.images import encode_jpeg, resize_geometry, resize_rgb
+from .io.jpeg import decode_rgb
 
 SAMPLE_SCHEMA = "sample.point_goal.v1"
 GOAL_POLICIES = ("path_distance", "time_ahead")
@@ -70,10 +72,32 @@ class SampleSpec:
     # checks markers and header size only. Measured (build-samples stage, 2 cores): "decode" +4 % for
     # 224x160 frames, +34 % for noisy 1280x720 ones (135 KB); "header" no measurable cost.
     frame_check: Literal["decode", "header"] = "decode"
+    # One observation size for the whole dataset (0 x 0: the Episodes' own). A frame of another size is
+    # centre-cropped to this aspect and resized with area interpolation (`io.images.resize_rgb`), then
+    # JPEG-encoded at `jpeg_quality`; `resized_intrinsics` gives the camera that goes with it.
+    image_width: NonNegativeInt = 0
+    image_height: NonNegativeInt = 0
+    jpeg_quality: Annotated[int, Interval(ge=1, le=100)] = 90
 
     def __post_init__(self) -> None:
         if self.frame_check not in FRAME_CHECKS:
             raise ConfigError(None, "samples.frame_check", f"'{self.frame_check}' is not one of {FRAME_CHECKS}")
+        if (self.image_width == 0) != (self.image_height == 0):
+            raise ConfigError(None, "samples.image_width/image_height", "set both (or neither: 0 x 0 keeps each Episode's size)")
+
+    @property
+    def image_size(self) -> tuple[int, int] | None:
+        """(width, height) every observation is brought to, or None."""
+        return (self.image_width, self.image_height) if self.image_width else None
+
+
+def resized_intrinsics(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
+                       out_width: int, out_height: int) -> tuple[float, float, float, float]:
+    """Pinhole intrinsics (pixels) of a frame width x height after the build-time resize to
+    out_width x out_height (centre crop to the output aspect, then scale; pixel corners at integers)."""
+    x0, y0, cw, ch, ow, oh = resize_geometry(width, height, out_width, out_height)
+    sx, sy = ow / cw, oh / ch
+    return fx * sx, fy * sy, (cx - x0) * sx, (cy - y0) * sy
 
 
 @dataclass
@@ -129,6 +153,7 @@ class FrameGate:
         self.sizes: Counter[tuple[int, int]] = Counter()  # (width, height) of frames refused for their size
         self._cache: OrderedDict[int, bytes] = OrderedDict()
         self._cached = 0
+        self._sized: OrderedDict[int, bytes] = OrderedDict()  # resized frames (a sample shares them with 5 others)
 
     @property
     def admitted(self) -> int:
@@ -160,6 +185,19 @@ class FrameGate:
         else:
             self._cache.move_to_end(i)
         return data
+
+    def sized(self, i: int, size: tuple[int, int] | None, quality: int) -> bytes:
+        """A usable frame's bytes at (width, height) `size` (as stored when it has that size, or None)."""
+        cam = self.ep.meta.camera
+        if size is None or size == (cam.width, cam.height):
+            return self.data(i)
+        out = self._sized.get(i)
+        if out is None:
+            out = encode_jpeg(resize_rgb(decode_rgb(self.data(i)), *size), quality)
+            self._sized[i] = out
+            if len(self._sized) > 64:
+                self._sized.popitem(last=False)
+        return out
 
     def nearest(self, stamps: np.ndarray, t_ns: int, tol_ns: int) -> int:
         """The usable frame nearest to `t_ns` within `tol_ns` (ties: the earlier), -1 where none."""
@@ -376,11 +414,15 @@ def _xy(origin: Pose2D, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, ok: np.nd
     return [[float(a), float(b)] for a, b in zip(rx, ry, strict=True)], [float(v) for v in ryaw]
 
 
-def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate | None = None) -> Iterator[dict]:
+def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate | None = None,
+               spec: SampleSpec | None = None) -> Iterator[dict]:
     """Shard rows (schema `sample.point_goal.v1`), observations as the stored JPEG bytes (of frames
-    `gate` admitted: the windows step checked them)."""
+    `gate` admitted: the windows step checked them), or resized to `spec.image_size`."""
     m = ep.meta
     gate = gate if gate is not None else FrameGate(ep, BuildStats())
+    size = spec.image_size if spec is not None else None
+    quality = spec.jpeg_quality if spec is not None else 90
+    width, height = size if size is not None else (m.camera.width, m.camera.height)
     for w in items:
         hxy, hyaw = _xy(w.origin, w.hist_x, w.hist_y, w.hist_yaw, w.hist_ok)
         fxy, fyaw = _xy(w.origin, w.fut_x, w.fut_y, w.fut_yaw, w.fut_ok)
@@ -410,11 +452,11 @@ def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate
             "scale_m_per_unit": float(m.scale.metres_per_unit),
             "scale_confidence": float(m.scale.confidence),
             "tags": w.tags,
-            "image_width": m.camera.width,
-            "image_height": m.camera.height,
+            "image_width": width,
+            "image_height": height,
         }
         for k, fi in enumerate(w.frame_idx):
-            rec[f"obs_jpeg_{k}"] = gate.data(int(fi)) if fi >= 0 and gate.usable(int(fi)) else b""
+            rec[f"obs_jpeg_{k}"] = gate.sized(int(fi), size, quality) if fi >= 0 and gate.usable(int(fi)) else b""
         yield rec
 
 
@@ -429,7 +471,7 @@ def build_samples(ep: Episode, spec: SampleSpec, split: str, stats: BuildStats |
         return
     gate = FrameGate(ep, stats, decode=spec.frame_check == "decode")
     chain = attach_tags(ep, spec, attach_goals(ep, spec, windows(ep, spec, stats, gate)))
-    for rec in to_records(ep, split, chain, gate):
+    for rec in to_records(ep, split, chain, gate, spec):
         stats.samples += 1
         yield rec
     gate.check_any_usable()

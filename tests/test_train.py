@@ -156,3 +156,37 @@ def test_evaluate_writes_metrics_table_and_predictions(tmp_path, dataset, capsys
     assert evaluate.run(tmp_path / "run", [dataset], tmp_path / "eval", split="val", progress=False).skipped
     assert main(["evaluate", str(tmp_path / "run"), str(dataset), "--out", str(tmp_path / "e3"), "--split", "test", "-q"]) == 1
     assert "no test samples" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_run_killed_mid_training_resumes_to_the_same_weights(tmp_path, dataset):
+    """kill -9 while training: the rerun of the same command goes on from the last checkpoint and ends
+    with the weights of an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sets = ["--set", "image_height=48", "--set", "image_width=64", "--set", "batch_size=8", "--set", "checkpoint_every=2",
+            "--set", "optim.warmup_steps=2", "--steps", "12", "-q", "--check-images", "skip"]
+    exe = str(Path(sys.executable).parent / "socnav")
+    subprocess.run([exe, "train", str(dataset), "--out", str(tmp_path / "clean"), *sets], check=True, capture_output=True)
+    proc = subprocess.Popen([exe, "train", str(dataset), "--out", str(tmp_path / "killed"), *sets],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = tmp_path / "killed" / "last_checkpoint.json"
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline:
+        if last.is_file() and json.loads(last.read_text())["step"] >= 4:
+            os.kill(proc.pid, signal.SIGKILL)
+            break
+        time.sleep(0.01)
+    proc.wait()
+    killed_at = json.loads(last.read_text())["step"]
+    res = subprocess.run([exe, "train", str(dataset), "--out", str(tmp_path / "killed"), *sets], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    if killed_at < 12:
+        assert f"resumed_from={killed_at}" in res.stdout
+    a = (tmp_path / "clean" / "checkpoints" / "step_000012" / "model.safetensors").read_bytes()
+    b = (tmp_path / "killed" / "checkpoints" / "step_000012" / "model.safetensors").read_bytes()
+    assert a == b
