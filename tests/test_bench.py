@@ -73,3 +73,14 @@ def test_video_benchmark_runs():
     for line in ("3 fps:", "ATE rigid, m (street 3 fps)", "CPU s per minute of video (street 3 fps)", "metric depth",
                  "share of frames in accepted segments (whip, windowed)", "worst ATE of an accepted segment, m (whip, windowed)"):
         assert line in res.stdout, res.stdout
+
+
+@pytest.mark.slow
+def test_train_benchmark_runs():
+    res = subprocess.run([sys.executable, "bench/train.py", "--quick"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]  # quick mode applies no target: only a failure exits non-zero
+    for line in ("quick mode", "(b) model step alone", "(a) loader alone", "(c) train()", "serial bound",
+                 "train / min(loader, model), num_workers=0 (preset)", "| model (tiny) |", "| constant_velocity |",
+                 "| straight_to_goal |", "MAOE all, model / better baseline", "overfit: flow (main) loss after",
+                 "peak RSS, tiny training run, MiB"):
+        assert line in res.stdout, res.stdout
