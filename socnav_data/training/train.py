@@ -357,11 +357,12 @@ def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cp
     finally:
         metrics.close()
         bar.close()
+    rate = samples / max(time.perf_counter() - t0, 1e-9)  # before the curves are drawn: the loop's own rate
     done = max(end, start)
     from ..plots import training_curves
 
     training_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
-    return TrainResult(run_dir, done, last_loss, count_parameters(model), samples / max(time.perf_counter() - t0, 1e-9), start)
+    return TrainResult(run_dir, done, last_loss, count_parameters(model), rate, start)
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
