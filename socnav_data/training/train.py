@@ -115,12 +115,16 @@ class _Stream:
         self.workers = spec.num_workers
         self.epoch, self.seen = 0, 0  # `seen`: samples of the current pass (a resumed pass counts from 0)
         self._it: Iterator[dict[str, Any]] | None = None
+        # One loader for the whole run: persistent workers follow set_epoch/load_state_dict through the
+        # dataset's shared state, so an epoch does not pay for starting processes again.
+        self._loader = DataLoader(self.ds, batch_size=None, num_workers=self.workers,
+                                  persistent_workers=self.workers > 0)
 
     def next(self) -> dict[str, Any]:
         while True:
             if self._it is None:
                 self.ds.set_epoch(self.epoch)
-                self._it = iter(DataLoader(self.ds, batch_size=None, num_workers=self.workers))
+                self._it = iter(self._loader)
             try:
                 batch = next(self._it)
             except StopIteration:
