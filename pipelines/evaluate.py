@@ -23,6 +23,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from socnav_data.categories import categories_of
+from socnav_data.config import check_config
 from socnav_data.io.shards import read_columns
 from socnav_data.manifest import (
     MANIFEST_NAME,
@@ -55,8 +56,6 @@ BATCH = 64
 
 def load_policy(run_dir: Path, device: str = "cpu") -> tuple[Policy, TrainSpec, Path]:
     """The policy of a run's last checkpoint (eval mode), its spec and the checkpoint folder."""
-    from socnav_data.config import check_config
-
     rec = run_record(run_dir)
     spec = check_config(TrainSpec, rec["spec"])
     model = Policy(spec.model, normaliser_of(run_dir))

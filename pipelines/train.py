@@ -101,12 +101,25 @@ def _existing(cfg: TrainSpec, run_dir: Path, overwrite: bool) -> int | None:
     if not same:
         if not overwrite:
             raise OutputExistsError(run_dir, None, "is a run of another config", "pass --overwrite or pick another --out")
-        shutil.rmtree(run_dir)
+        _clear(run_dir)
         return None
     if (run_dir / LAST).is_file():
         step = int(json.loads((run_dir / LAST).read_text())["step"])
         if step >= cfg.steps and not overwrite:
             return step
         if overwrite:
-            shutil.rmtree(run_dir)
+            _clear(run_dir)
     return None
+
+
+RUN_ENTRIES = {RUN_RECORD, LAST, "metrics.jsonl", "curves.png", "checkpoints"}  # what `train` writes in a run
+
+
+def _clear(run_dir: Path) -> None:
+    """Remove a run for `overwrite`; refused (`UnsafeOutputError`) when it holds anything a run does not
+    write, such as a user's notes or an evaluation folder put inside it."""
+    foreign = sorted(p.name for p in run_dir.iterdir() if p.name not in RUN_ENTRIES)
+    if foreign:
+        raise UnsafeOutputError(run_dir, None, f"holds {', '.join(foreign[:5])}, which no train run writes: not replacing it",
+                                f"move them out of {run_dir} and rerun")
+    shutil.rmtree(run_dir)

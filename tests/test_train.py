@@ -190,3 +190,16 @@ def test_a_run_killed_mid_training_resumes_to_the_same_weights(tmp_path, dataset
     a = (tmp_path / "clean" / "checkpoints" / "step_000012" / "model.safetensors").read_bytes()
     b = (tmp_path / "killed" / "checkpoints" / "step_000012" / "model.safetensors").read_bytes()
     assert a == b
+
+
+def test_overwrite_never_deletes_what_a_user_put_in_a_run(tmp_path, dataset):
+    from socnav_data.errors import UnsafeOutputError
+
+    train_stage.run(SPEC, [dataset], tmp_path / "run", progress=False)
+    (tmp_path / "run" / "notes.md").write_text("keep\n")
+    with pytest.raises(UnsafeOutputError, match="notes.md, which no train run writes"):
+        train_stage.run(dataclasses.replace(SPEC, seed=3), [dataset], tmp_path / "run", overwrite=True, progress=False)
+    assert (tmp_path / "run" / "notes.md").is_file()
+    (tmp_path / "run" / "notes.md").unlink()
+    assert not train_stage.run(dataclasses.replace(SPEC, seed=3), [dataset], tmp_path / "run", overwrite=True,
+                               progress=False).skipped

@@ -40,11 +40,11 @@ from ..config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveIn
 from ..errors import SocnavError
 from ..io.shards import read_columns
 from ..manifest import read_manifest, write_json_atomic
-from .dataset import ShardDataset
+from .dataset import FAMILIES, ShardDataset
 from .model import ModelSpec, Normaliser, Policy, count_parameters
 
 log = logging.getLogger(__name__)
-FAMILIES = ("video", "sim", "real")
+_STREAM_SEED = {"video": 0, "sim": 1, "real": 2}  # a family's part of its stream's loader seed
 CHECKPOINTS = "checkpoints"
 LAST = "last_checkpoint.json"
 RUN_RECORD = "run.json"
@@ -149,7 +149,7 @@ def _streams(spec: TrainSpec, data: list[Path]) -> tuple[list[_Stream], np.ndarr
         fams = sorted({f["family"] for f in manifest["files"] if f["split"] == "train"})
         for fam in fams:
             if getattr(spec.families, fam, 0.0) > 0:
-                s = _Stream(root, fam, spec, spec.seed * 1000 + i * 10 + FAMILIES.index(fam))
+                s = _Stream(root, fam, spec, spec.seed * 1000 + i * 10 + _STREAM_SEED[fam])
                 if s.samples:
                     streams.append(s)
     if not streams:
