@@ -19,7 +19,15 @@ LOGS_PRESET ?= scand_spot
 LOG_EPISODES ?= data/real_episodes
 MAP ?= $(DEMO_OUT)/sim/maps/city.yaml
 NETWORK ?= $(DEMO_OUT)/sim/maps/city_network.geojson
-PLAN_OUT ?= data/sim
+PLAN_OUT ?= data/sim/trajectories
+PLAN_PRESET ?= small
+PLAN_ARGS ?=
+SCENE ?= $(MAP)
+SIM_EPISODES ?= data/sim/episodes
+SIM_SAMPLES ?= data/sim/samples
+SIM_LABELS ?= data/sim/traversability
+RENDER_PRESET ?= default
+RENDER_ARGS ?=
 VIDEOS ?= videos
 FRAMES ?= data/frames
 VIDEO_EPISODES ?= data/video_episodes
@@ -63,10 +71,15 @@ logs: setup  ## stage convert_logs: LOGS (bags, .h5, teleop; default the demo's 
 	@test -e $(LOGS) || { echo "no $(LOGS): run 'make demo' first, or pass LOGS=path/to/bags LOGS_PRESET=scand_jackal"; exit 1; }
 	$(BIN)/socnav convert-logs $(LOGS) --preset $(LOGS_PRESET) --out $(LOG_EPISODES) --workers $(WORKERS)
 
-sim: setup  ## stage plan_trajectories: MAP (+ NETWORK; NETWORK= extracts one) -> PLAN_OUT trajectories, validated
-	@test -e $(MAP) || { echo "no $(MAP): run 'make demo' first, or pass MAP=path/to/map.yaml [NETWORK=net.geojson]"; exit 1; }
-	$(BIN)/socnav plan $(MAP) $(if $(NETWORK),--road-network $(NETWORK)) --out $(PLAN_OUT)
+sim: setup  ## D_sim: plan (MAP + NETWORK) -> render (SCENE: the map or a mesh) -> build-samples + traversability labels, each validated
+	@test -e $(MAP) || { echo "no $(MAP): run 'make demo' first, or pass MAP=path/to/map.yaml [NETWORK=net.geojson] [SCENE=mesh.ply]"; exit 1; }
+	$(BIN)/socnav plan $(MAP) $(if $(NETWORK),--road-network $(NETWORK)) --out $(PLAN_OUT) --preset $(PLAN_PRESET) $(PLAN_ARGS)
 	$(BIN)/socnav validate $(PLAN_OUT)
+	$(BIN)/socnav render $(PLAN_OUT) --scene $(SCENE) --out $(SIM_EPISODES) --preset $(RENDER_PRESET) --workers $(WORKERS) $(RENDER_ARGS)
+	$(BIN)/socnav build-samples $(SIM_EPISODES) --out $(SIM_SAMPLES) --workers $(WORKERS)
+	$(BIN)/socnav validate $(SIM_SAMPLES) --workers $(WORKERS)
+	$(BIN)/socnav traversability $(SIM_EPISODES) --out $(SIM_LABELS) --workers $(WORKERS)
+	$(BIN)/socnav validate $(SIM_LABELS) --workers $(WORKERS)
 
 video: setup  ## stages extract_frames + reconstruct_sfm: VIDEOS (files or folder) -> FRAMES -> VIDEO_EPISODES (VIDEO_ARGS: e.g. --intrinsics, --depth)
 	@test -e $(VIDEOS) || { echo "no $(VIDEOS): pass VIDEOS=path/to/videos (or run 'make demo': data/demo/video/street.mp4)"; exit 1; }
@@ -85,10 +98,10 @@ train: setup  ## stage train: TRAIN_DATA shards -> RUN (TRAIN_PRESET tiny|small|
 evaluate: setup  ## stage evaluate: RUN on the test split of TRAIN_DATA -> EVAL_OUT (metrics.json, table.md, predictions.parquet)
 	$(BIN)/socnav evaluate $(RUN) $(TRAIN_DATA) --out $(EVAL_OUT)
 
-bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM), train
+bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM), train, render
 	$(BIN)/python bench/shards.py; s=$$?; $(BIN)/python bench/validate.py || s=1; $(BIN)/python bench/convert_logs.py || s=1; \
 	$(BIN)/python bench/grid_astar.py || s=1; $(BIN)/python bench/plan.py || s=1; $(BIN)/python bench/video.py || s=1; \
-	$(BIN)/python bench/train.py || s=1; exit $$s
+	$(BIN)/python bench/train.py || s=1; $(BIN)/python bench/render.py || s=1; exit $$s
 
 lint: setup  ## ruff
 	$(BIN)/ruff check socnav_data pipelines cli tests bench

@@ -163,6 +163,37 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_render(args: argparse.Namespace) -> int:
+    from pipelines import render_views
+
+    cfg = _preset(render_views.PRESETS, args.preset)
+    if args.camera:
+        cfg = render_views.with_camera(cfg, args.camera)
+    cfg = apply_overrides(cfg, args.set)
+    if args.show_config:
+        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+        return 0
+    res = render_views.run(cfg, Path(args.trajectories), Path(args.scene), Path(args.out), depth=args.depth,
+                           overwrite=args.overwrite, workers=args.workers, progress=not args.quiet, verify=args.verify)
+    _report_skips(res)
+    print(res.summary)
+    return 0
+
+
+def cmd_traversability(args: argparse.Namespace) -> int:
+    from pipelines import label_traversability
+
+    cfg = apply_overrides(_preset(label_traversability.PRESETS, args.preset), args.set)
+    if args.show_config:
+        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+        return 0
+    res = label_traversability.run(cfg, [Path(p) for p in args.episodes], Path(args.out), overwrite=args.overwrite,
+                                   workers=args.workers, progress=not args.quiet, verify=args.verify)
+    _report_skips(res)
+    print(res.summary)
+    return 0
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from pipelines import train
 
@@ -341,6 +372,46 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
     _common(p, workers=False)
     p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("render", help="planned trajectories + a scene -> rendered egocentric frames -> sim Episodes",
+                       description="Walk each planned trajectory with a speed profile, place pedestrians near it, and "
+                       "ray-cast the scene (a map extruded into buildings, walls and coloured ground, or a mesh file) "
+                       "with open3d: RGB (JPEG), class-id maps, optional metric depth. Each trajectory becomes an "
+                       "Episode (family sim) with its map id, camera, and crowd/proximity/crossing/recovery tags. "
+                       "Writes one folder per Episode, _manifest.json and _views.png.")
+    p.add_argument("trajectories", help="folder written by socnav plan")
+    p.add_argument("--scene", required=True, help="the map the trajectories were planned on (.yaml/.json/.map), or a "
+                   "mesh (.ply/.obj/.glb/.gltf, optional sidecar MESH.yaml with map_to_mesh: a 4x4 transform)")
+    p.add_argument("--out", required=True, help="folder to write")
+    p.add_argument("--depth", action="store_true", help="also write depth/{i:06d}.npy per frame (metres along the optical axis)")
+    p.add_argument("--camera", help="camera preset: person (1.5 m, default) or quadruped (0.5 m)")
+    p.add_argument("--preset", default="default", help="default, quadruped, small (4 trajectories and theirs, 2 fps)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. camera.width=640, camera.height=360, timing.frame_rate_hz=2, "
+                   "people.people_per_100m=0, max_trajectories=10")
+    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
+    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _common(p)
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("traversability", help="rendered sim Episodes -> auto traversability polygons (cog_traversability shards)",
+                       description="From each rendered frame's class-id map: the socially traversable region connected "
+                       "to the camera's viewpoint (appendix A.2's protocol: isolated regions dropped, crosswalks join "
+                       "safety islands), as coarse low-vertex polygons, with their pixel IoU against the class map. "
+                       "Writes cog_traversability/{split}-*.parquet shards split by scene, and _manifest.json.")
+    p.add_argument("episodes", nargs="+", help="folders written by socnav render (Episodes with classes/)")
+    p.add_argument("--out", required=True, help="dataset folder to write")
+    p.add_argument("--preset", default="default", help="default (every 5th frame), all (every frame)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. frame_stride=1, polygons.epsilon_px=3, splits.train=0.8")
+    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
+    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _common(p)
+    p.set_defaults(func=cmd_traversability)
 
     p = sub.add_parser("grid-check", help="grid A* on every scenario of a MovingAI .scen against its optimal length",
                        description="Last line: scenarios=N mismatches=M queries_per_s=Q. A mismatch is a relative error "

@@ -4,11 +4,12 @@
 
 Writes `out_dir/episodes/` (synthetic Episodes drawn with OpenCV: a walk with a stop and a turn),
 `out_dir/logs/` (small SCAND-like ROS1 bags written with rosbags at demo time: 50 Hz odometry, 10 Hz JPEG
-frames), `out_dir/real_episodes/` (those bags through `convert_logs`), `out_dir/samples/` (shards +
-manifest from both), validates the shards and draws `out_dir/preview.png`; and `out_dir/sim/` (a synthetic city
-map with its sidewalk network, through `plan_trajectories`: standard and recovery trajectories, validated,
-`plan.png`); and `out_dir/video/` (a synthetic street video through extract_frames and reconstruct_sfm:
-metric Episodes that join the shards). Later stages join here.
+frames), `out_dir/real_episodes/` (those bags through `convert_logs`), `out_dir/video/` (a synthetic street
+video through extract_frames and reconstruct_sfm: metric Episodes), `out_dir/sim/` (a synthetic semantic
+city, through `plan_trajectories`: standard and recovery trajectories, validated, `plan.png`; then
+`render_views`: rendered sim Episodes, `sim/episodes/_views.png`; and `label_traversability`: auto
+traversability polygons as `cog_traversability` shards, validated), `out_dir/samples/` (shards + manifest
+from every family), validated, `out_dir/preview.png`; then a short training run and its evaluation.
 """
 
 from __future__ import annotations
@@ -26,13 +27,23 @@ from socnav_data.logs.synthetic_logs import BagSpec, write_bag
 from socnav_data.manifest import write_json_atomic
 from socnav_data.outputs import OutputLock
 from socnav_data.plots import contact_sheet, pick_rows
-from socnav_data.sim.synthetic import CitySpec, write_city
+from socnav_data.sim.synthetic import SemanticCitySpec, write_semantic_city
+from socnav_data.sim.views import WalkTiming
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
 from socnav_data.validate import validate
 from socnav_data.video.synthetic import StreetSpec, write_street_video
 
-from . import build_samples, convert_logs, evaluate, extract_frames, plan_trajectories, reconstruct_sfm
+from . import (
+    build_samples,
+    convert_logs,
+    evaluate,
+    extract_frames,
+    label_traversability,
+    plan_trajectories,
+    reconstruct_sfm,
+    render_views,
+)
 from . import train as train_stage
 from ._stage import StageResult
 
@@ -44,6 +55,11 @@ DEMO_STREET = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at
 # Seconds, not minutes: small observations and few steps (the mechanics, not a useful policy).
 DEMO_TRAIN = replace(train_stage.PRESETS["tiny"], steps=40, batch_size=16, image_height=48, image_width=64,
                      checkpoint_every=40, optim=replace(train_stage.PRESETS["tiny"].optim, warmup_steps=5))
+# D_sim views: 4 of the city's standard trajectories and their recoveries, walked at 1.2 m/s and rendered
+# at 2 fps (samples are cut at 1 Hz); one recording per standard trajectory, so every split gets some.
+DEMO_RENDER = replace(render_views.PRESETS["default"], max_trajectories=4, split_unit="trajectory",
+                      timing=WalkTiming(frame_rate_hz=2.0, pose_rate_hz=10.0))
+DEMO_LABELS = replace(label_traversability.PRESETS["small"], frame_stride=2)
 
 
 @dataclass(frozen=True)
@@ -59,8 +75,12 @@ class Config:
                                                           walk=WalkSpec(duration_s=36.0, pose_rate_hz=50.0, frame_rate_hz=10.0,
                                                                         stop_at_s=6.0, turn_at_s=12.0)))
     logs_preset: str = "scand_spot"
-    city: CitySpec = field(default_factory=CitySpec)  # D_sim: a synthetic city planned with plan_trajectories
+    # D_sim: a synthetic semantic city (buildings, sidewalks, roads, crosswalks) planned with plan_trajectories,
+    # rendered with render_views (None: planned only) and auto-labelled with label_traversability.
+    city: SemanticCitySpec = field(default_factory=SemanticCitySpec)
     plan: plan_trajectories.Config = field(default_factory=lambda: plan_trajectories.PRESETS["small"])
+    render: render_views.Config | None = field(default_factory=lambda: DEMO_RENDER)
+    labels: label_traversability.Config = field(default_factory=lambda: DEMO_LABELS)
     # D_video: a synthetic street video through extract_frames and reconstruct_sfm (None: left out).
     street: StreetSpec | None = field(default_factory=lambda: DEMO_STREET)
     # Small files so that even the demo has several shards and row groups; even splits of recordings.
@@ -78,7 +98,7 @@ PRESETS = {
         recordings=2, episodes_per_recording=1, bags=1,
         walk=WalkSpec(duration_s=20.0, stop_at_s=6.0, turn_at_s=11.0),
         samples=replace(build_samples.PRESETS["small"], splits=SplitSpec(0.5, 0.5, 0.0, seed=2)),  # one train, one val
-        street=None,
+        street=None, render=None,
     ),
 }
 
@@ -177,17 +197,28 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
     if cfg.street is not None:
         video_eps = _video(cfg.street, out_dir / "video", overwrite, workers, progress)
         episodes.append(out_dir / "video" / "episodes")
+    city_yaml, city_net = write_semantic_city(out_dir / "sim" / "maps", "city", cfg.city)
+    planned = plan_trajectories.run(cfg.plan, city_yaml, city_net, out_dir / "sim" / "trajectories", overwrite=overwrite)
+    plan_report = validate(out_dir / "sim" / "trajectories", progress=False)
+    if not plan_report.ok:
+        raise ValidationFailed(out_dir / "sim" / "trajectories", plan_report.problems)
+    views = labels = None
+    if cfg.render is not None:
+        views = render_views.run(cfg.render, out_dir / "sim" / "trajectories", city_yaml, out_dir / "sim" / "episodes",
+                                 overwrite=overwrite, workers=workers, progress=progress)
+        episodes.append(out_dir / "sim" / "episodes")
     built = build_samples.run(cfg.samples, episodes, out_dir / "samples", overwrite=overwrite,
                               workers=workers, progress=progress)
     report = validate(out_dir / "samples", workers=workers, progress=progress)
     if not report.ok:
         raise ValidationFailed(out_dir / "samples", report.problems)
     preview = contact_sheet(pick_rows(out_dir / "samples", 6, seed=cfg.seed), out_dir / "preview.png")
-    city_yaml, city_net = write_city(out_dir / "sim" / "maps", "city", cfg.city)
-    planned = plan_trajectories.run(cfg.plan, city_yaml, city_net, out_dir / "sim" / "trajectories", overwrite=overwrite)
-    plan_report = validate(out_dir / "sim" / "trajectories", progress=False)
-    if not plan_report.ok:
-        raise ValidationFailed(out_dir / "sim" / "trajectories", plan_report.problems)
+    if cfg.render is not None:
+        labels = label_traversability.run(cfg.labels, [out_dir / "sim" / "episodes"], out_dir / "sim" / "traversability",
+                                          overwrite=overwrite, workers=workers, progress=progress)
+        label_report = validate(out_dir / "sim" / "traversability", workers=workers, progress=False)
+        if not label_report.ok:
+            raise ValidationFailed(out_dir / "sim" / "traversability", label_report.problems)
     learnt = ""
     if cfg.train is not None:
         trained = train_stage.run(cfg.train, [out_dir / "samples"], out_dir / "run", overwrite=overwrite, check_images="skip",
@@ -207,7 +238,19 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         f"demo: episodes={built.manifest['stats']['episodes']}{logs} samples={c['total']} "
         + " ".join(f"{k}={v}" for k, v in c["by_split"].items())
         + f" files={report.files} valid=yes [{tags}]; sim: standard={planned.counts['by_tag']['standard']} "
-        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{learnt} in {secs:.1f}s -> {out_dir / 'samples'} "
+        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{_sim_line(views, labels)}{learnt} in {secs:.1f}s "
+        f"-> {out_dir / 'samples'} "
         f"(pictures: {preview}, {out_dir / 'sim' / 'trajectories' / 'city' / 'plan.png'})"
     )
     return StageResult(STAGE, out_dir, built.skipped, c, summary, built.manifest)
+
+
+def _sim_line(views: StageResult | None, labels: StageResult | None) -> str:
+    """The rendered part of the demo's summary: Episodes and frames, auto traversability labels."""
+    if views is None:
+        return ""
+    line = f" rendered: episodes={views.counts['total']} frames={views.manifest['stats']['frames']}"
+    if labels is not None:
+        st = labels.manifest["stats"]
+        line += f" traversability images={labels.counts['total']} (mask IoU mean={st['mask_iou_mean']}) valid=yes"
+    return line

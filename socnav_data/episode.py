@@ -18,7 +18,7 @@ import os
 import shutil
 import stat
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ POSE_ARRAYS = ("stamp_ns", "x_m", "y_m", "yaw_rad")
 MAX_GAP_S = 3600.0  # the longest pose hole an Episode may declare interpolable (an hour: already no trajectory)
 MAX_IMAGE_SIDE = 65535  # JPEG's own limit on a side
 INT64_MAX = 2**63 - 1
+RESERVED_NAMES = ("frames", "episode", "poses")  # names a per-frame sidecar folder may not take
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class Camera:
     cx: float | None = None
     cy: float | None = None
     distortion: tuple[float, ...] = ()
+    mount_height_m: float | None = None  # camera centre above the ground, where known (rendered sim views)
 
 
 @dataclass(frozen=True)
@@ -339,9 +341,10 @@ def write_episode(
     out_dir: Path,
     meta: EpisodeMeta,
     poses: PoseTrack,
-    frames: Iterable[tuple[int, bytes | Path]],
+    frames: Iterable[tuple[int, bytes | Path] | tuple[int, bytes | Path, dict[str, tuple[str, bytes]]]],
     *,
     overwrite: bool = False,
+    finish: Callable[[EpisodeMeta], EpisodeMeta] | None = None,
 ) -> Path:
     """Write an Episode folder atomically.
 
@@ -351,8 +354,12 @@ def write_episode(
         poses: the pose track ([T] arrays).
         frames: (stamp_ns, jpeg) in time order, streamed to disk one at a time; `jpeg` is the bytes, or
             the Path of a JPEG file on the same filesystem, which is moved into place (converters spool
-            frames to files while reading a log, so nothing is copied twice).
+            frames to files while reading a log, so nothing is copied twice). An item may carry a third
+            element, per-frame sidecars `{folder: (suffix, bytes)}` written as `folder/{index:06d}{suffix}`
+            beside `frames/` (the renderer's `depth/000000.npy` and `classes/000000.png`).
         overwrite: replace an existing folder.
+        finish: called once every frame is written, returns the metadata to record (what only the frames
+            tell, such as tags found while rendering them); the folder is still hidden then.
 
     Returns:
         `out_dir`.
@@ -371,7 +378,8 @@ def write_episode(
     (tmp / "frames").mkdir(parents=True)
     try:
         stamps: list[int] = []
-        for i, (stamp, data) in enumerate(frames):
+        for i, item in enumerate(frames):
+            stamp, data = item[0], item[1]
             if stamps and stamp <= stamps[-1]:
                 raise EpisodeError(out_dir, f"frames[{i}].stamp_ns", f"{stamp} not after previous {stamps[-1]}")
             dest = tmp / "frames" / f"{i:06d}.jpg"
@@ -379,7 +387,15 @@ def write_episode(
                 os.replace(data, dest)
             else:
                 dest.write_bytes(data)
+            for folder, (suffix, blob) in (item[2] if len(item) > 2 else {}).items():
+                if folder in RESERVED_NAMES or not folder.isidentifier():
+                    raise EpisodeError(out_dir, f"frames[{i}]", f"sidecar folder '{folder}' is not allowed",
+                                       f"use a plain name other than {', '.join(RESERVED_NAMES)}")
+                (tmp / folder).mkdir(exist_ok=True)
+                (tmp / folder / f"{i:06d}{suffix}").write_bytes(blob)
             stamps.append(int(stamp))
+        if finish is not None:
+            meta = finish(meta)
         rec = _check_meta(out_dir, meta, len(poses), len(stamps))
         _save_npz(tmp / "poses.npz", arrays)
         _save_npz(tmp / "frames.npz", {"stamp_ns": np.asarray(stamps, dtype=np.int64)})

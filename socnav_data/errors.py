@@ -186,6 +186,13 @@ class MapError(SocnavError):
     code = "bad_map"
 
 
+class SceneError(SocnavError):
+    """A render scene cannot be built: a mesh file with no faces or that trimesh cannot read, a sidecar
+    transform that is not rigid, inconsistent scene arrays."""
+
+    code = "bad_scene"
+
+
 class VideoError(SocnavError):
     """A video cannot be opened or decoded (missing, not a video, truncated, no frames)."""
 
@@ -202,3 +209,21 @@ class QualityCheckError(SocnavError):
     """Every SfM model of a video failed the geometric quality checks, retries included."""
 
     code = "failed_quality_checks"
+
+
+class TrajectoryError(SocnavError):
+    """A planned trajectory cannot be rendered or read (render_views)."""
+
+    code = "bad_trajectory"
+
+
+class OutsideSceneError(TrajectoryError):
+    """A trajectory leaves the scene it is rendered in."""
+
+    code = "outside_scene"
+
+
+class InsideGeometryError(TrajectoryError):
+    """Every frame of a trajectory has the camera inside geometry."""
+
+    code = "inside_geometry"

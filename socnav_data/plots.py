@@ -211,3 +211,51 @@ def training_curves(metrics_jsonl: Path, out: Path, width: int = 720, height: in
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     return out
+
+
+def views_sheet(episode_dirs: list[Path], out_path: Path, palette: np.ndarray, n: int = 4) -> Path | None:
+    """Rendered Episodes at a glance: per Episode (up to `n`, spread over the list) its middle frame beside
+    its class-id map in `palette` colours ([K, 3] uint8 by class id). None when no Episode has frames."""
+    rows = []
+    step = max(1, len(episode_dirs) // n)
+    for ep in episode_dirs[::step][:n]:
+        frames = sorted((ep / "frames").glob("*.jpg"))
+        if not frames:
+            continue
+        mid = frames[len(frames) // 2]
+        rgb = decode_rgb(mid.read_bytes())
+        ids = cv2.imread(str(ep / "classes" / f"{mid.stem}.png"), cv2.IMREAD_UNCHANGED)
+        rows.append(np.concatenate([rgb, palette[np.clip(ids, 0, len(palette) - 1)]], axis=1) if ids is not None else rgb)
+    if not rows:
+        return None
+    width = max(r.shape[1] for r in rows)
+    sheet = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows], axis=0)
+    out_path = Path(out_path)
+    cv2.imwrite(str(out_path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    return out_path
+
+
+def polygon_sheet(rows: list[dict[str, Any]], out_path: Path, columns: int = 3) -> Path | None:
+    """Traversability rows (`sample.traversability.v1`) drawn: each image with its polygons, traversable
+    ones filled green at half opacity and outlined, non-traversable ones (holes) outlined red."""
+    tiles = []
+    for row in rows:
+        img = decode_rgb(row["image_jpeg"])
+        over = img.copy()
+        for label, xy in zip(row["polygon_label"], row["polygon_xy_px"], strict=True):
+            pts = np.round(np.asarray(xy, dtype=np.float64)).astype(np.int32).reshape(-1, 1, 2)
+            if label == "non_traversable":
+                cv2.polylines(img, [pts], True, (230, 40, 40), 1, cv2.LINE_AA)
+            else:
+                cv2.fillPoly(over, [pts], (40, 220, 60))
+                cv2.polylines(img, [pts], True, (20, 160, 40), 1, cv2.LINE_AA)
+        tiles.append(cv2.addWeighted(img, 0.6, over, 0.4, 0.0))
+    if not tiles:
+        return None
+    h, w = max(t.shape[0] for t in tiles), max(t.shape[1] for t in tiles)
+    tiles = [np.pad(t, ((0, h - t.shape[0]), (0, w - t.shape[1]), (0, 0))) for t in tiles]
+    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % columns)
+    sheet = np.concatenate([np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)], axis=0)
+    out_path = Path(out_path)
+    cv2.imwrite(str(out_path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    return out_path

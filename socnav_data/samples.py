@@ -414,6 +414,15 @@ def _xy(origin: Pose2D, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, ok: np.nd
     return [[float(a), float(b)] for a, b in zip(rx, ry, strict=True)], [float(v) for v in ryaw]
 
 
+def episode_map_id(ep: Episode) -> str | None:
+    """The map an Episode's poses are expressed in (`extra.map.map_id`, with `extra.map.frame` "poses":
+    written by render_views), or None."""
+    rec = ep.meta.extra.get("map") if isinstance(ep.meta.extra, dict) else None
+    if isinstance(rec, dict) and rec.get("frame") == "poses" and isinstance(rec.get("map_id"), str):
+        return rec["map_id"]
+    return None
+
+
 def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate | None = None,
                spec: SampleSpec | None = None) -> Iterator[dict]:
     """Shard rows (schema `sample.point_goal.v1`), observations as the stored JPEG bytes (of frames
@@ -423,6 +432,7 @@ def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate
     size = spec.image_size if spec is not None else None
     quality = spec.jpeg_quality if spec is not None else 90
     width, height = size if size is not None else (m.camera.width, m.camera.height)
+    map_id = episode_map_id(ep)
     for w in items:
         hxy, hyaw = _xy(w.origin, w.hist_x, w.hist_y, w.hist_yaw, w.hist_ok)
         fxy, fyaw = _xy(w.origin, w.fut_x, w.fut_y, w.fut_yaw, w.fut_ok)
@@ -454,6 +464,10 @@ def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate
             "tags": w.tags,
             "image_width": width,
             "image_height": height,
+            # Episodes whose poses are in a map's frame (rendered sim views): the anchor pose there.
+            "map_id": map_id,
+            "map_xy_m": [float(w.origin.x_m), float(w.origin.y_m)] if map_id else None,
+            "map_yaw_rad": float(wrap_angle(w.origin.yaw_rad)) if map_id else None,
         }
         for k, fi in enumerate(w.frame_idx):
             rec[f"obs_jpeg_{k}"] = gate.sized(int(fi), size, quality) if fi >= 0 and gate.usable(int(fi)) else b""

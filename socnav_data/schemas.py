@@ -114,6 +114,11 @@ def _arrow_type(prop: dict[str, Any]) -> pa.DataType:
     if "enum" in prop:
         return pa.string()
     typ = prop.get("type")
+    if isinstance(typ, list):  # ["T", "null"]: an optional value, a nullable column of T
+        kinds = [t for t in typ if t != "null"]
+        if len(kinds) != 1:
+            raise ConfigError(None, str(prop), "a type list must be one type and null")
+        typ = kinds[0]
     if typ == "integer":
         return pa.int64()
     if typ == "number":
@@ -131,13 +136,20 @@ def _arrow_type(prop: dict[str, Any]) -> pa.DataType:
     raise ConfigError(None, str(prop), "no Arrow type for this schema property")
 
 
+def allows_null(prop: dict[str, Any]) -> bool:
+    """Whether a property's JSON type admits null (an optional value: its column may hold nulls)."""
+    typ = prop.get("type")
+    return isinstance(typ, list) and "null" in typ
+
+
+
 @cache
 def arrow_schema(name: str) -> pa.Schema:
     """The Arrow schema of a shard of records `name`, in the JSON Schema's property order."""
     schema = load_schema(name)
     required = set(schema.get("required", [])) | set(binary_fields(name))
     fields = [
-        pa.field(key, _arrow_type(prop), nullable=key not in required)
+        pa.field(key, _arrow_type(prop), nullable=key not in required or allows_null(prop))
         for key, prop in schema["properties"].items()
     ]
     return pa.schema(fields, metadata={b"socnav.schema": name.encode()})

@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from .errors import ConfigError
-from .schemas import load_schema
+from .schemas import allows_null, load_schema
 
 # Keywords that carry no constraint on values, or that the Arrow schema enforces by itself.
 _INERT = {"description", "title", "type", "x-arrow", "contentMediaType", "$comment"}
@@ -73,9 +73,11 @@ def _compile(prop: dict[str, Any], where: str) -> Check:
         if key in prop:
             rules.append((lambda a, fn=fn, v=prop[key]: fn(a, v), f"{text} {prop[key]}"))
 
+    nullable = allows_null(prop)
+
     def check(arr: pa.Array) -> list[tuple[np.ndarray, str]]:
         out: list[tuple[np.ndarray, str]] = []
-        if arr.null_count:
+        if arr.null_count and not nullable:
             out.append((_mask_indices(arr.is_null()), "null"))
         if pa.types.is_floating(arr.type):
             bad = _mask_indices(pc.invert(pc.is_finite(arr)))

@@ -13,6 +13,13 @@ slots faster than `poses.max_speed_mps` and longer than `poses.jump_min_m`; goal
 slot holds a JPEG that decodes at the row's size, a masked slot is empty), and each row's family/split
 against its file. Across files: duplicate keys, recordings in two splits, the manifest's file entries,
 config hash, kind and counts.
+
+The rules beyond the schema depend on the row kind (the manifest's `kind`): point-goal rows get the
+semantic and plausibility checks above; traversability rows (`sample.traversability.v1`, family
+`cog_traversability`) get theirs: one label a polygon, every label known, every polygon usable
+(`io.polygons.polygon_problems`: 3 to the schema's `x-max-vertices` distinct vertices, simple,
+non-zero area, inside the row's image), each problem naming the polygon's index, and the key under
+its `source_id`. Image columns are decoded at the row's size for both.
 """
 
 from __future__ import annotations
@@ -32,17 +39,20 @@ from .engine import run_items
 from .errors import ConfigError, SocnavError
 from .io.images import ImageError, looks_like_jpeg
 from .io.jpeg import decode_rgb
+from .io.polygons import polygon_problems, polygons_ok
 from .io.shards import SHARD_SUFFIX, column_numpy, open_shard
 from .manifest import MANIFEST_NAME, canonical_json, read_manifest, sha256_file, sha256_text
 from .pose_checks import PoseChecks, slot_jumps
 from .samples import SampleSpec
-from .schemas import arrow_schema, binary_fields
+from .schemas import arrow_schema, binary_fields, load_schema
 from .splits import overlapping_recordings
 from .table_checks import table_checker
 
 IMAGE_MODES = ("decode", "header", "none")
 MAX_REACH_M = 1.0e5  # no waypoint, history position or goal lies 100 km from its robot
-ROW_SCHEMAS = ("sample.point_goal.v1",)
+POINT_GOAL = "sample.point_goal.v1"
+TRAVERSABILITY = "sample.traversability.v1"
+ROW_SCHEMAS = (POINT_GOAL, TRAVERSABILITY)
 
 
 @dataclass(frozen=True)
@@ -145,7 +155,8 @@ def _check_file(task: _FileTask) -> FileReport:
     usable: list[str] = []  # columns present with the right type: these are still checked
     for name in want.names:
         if name not in have.names:
-            add(Problem(rel, None, name, "column missing"))
+            if not want.field(name).nullable:  # an optional column added since the file was written: fine
+                add(Problem(rel, None, name, "column missing"))
         elif not have.field(name).type.equals(want.field(name).type):
             add(Problem(rel, None, name, f"type {have.field(name).type}, expected {want.field(name).type}"))
         elif have.field(name).nullable and not want.field(name).nullable:
@@ -307,6 +318,67 @@ def _plausibility_problems(table: pa.Table, lim: Limits) -> list[tuple[int, str,
     return out
 
 
+def _polygons(table: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The polygon_xy_px column as flat arrays: (xy [V, 2], polygon offsets [P + 1], the first polygon
+    of each row [rows + 1]). Null entries (reported by the schema checks) hold no polygon or vertex."""
+    col = table.column("polygon_xy_px").combine_chunks()
+    if col.null_count:
+        col = pc.fill_null(col, pa.scalar([], col.type))
+    polys = col.flatten()
+    per_row = pc.list_value_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
+    if polys.null_count or polys.flatten().null_count:  # null polygons or vertices: rebuild without them
+        rows = [[[v for v in poly if v is not None] for poly in (r or []) if poly is not None] for r in col.to_pylist()]
+        per_row = np.array([len(r) for r in rows], dtype=np.int64)
+        flat_polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for r in rows for p in r]
+        sizes = np.array([len(p) for p in flat_polys], dtype=np.int64)
+        xy = np.concatenate(flat_polys) if flat_polys else np.zeros((0, 2))
+    else:
+        sizes = pc.list_value_length(polys).to_numpy(zero_copy_only=False).astype(np.int64)
+        xy = polys.flatten().flatten().to_numpy(zero_copy_only=False).astype(np.float64).reshape(-1, 2)
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    return xy, offsets, np.concatenate([[0], np.cumsum(per_row)])
+
+
+def _traversability_problems(table: pa.Table, keys: list) -> list[tuple[int, str, str]]:
+    """Rules of traversability rows JSON Schema cannot say: polygon lists agree, labels are known,
+    polygons are usable in their image (see the module docstring), keys lie under their source."""
+    names = {n for n in table.column_names if table.column(n).null_count == 0}
+    schema = load_schema(TRAVERSABILITY)
+    known = set(schema["properties"]["polygon_label"]["items"]["enum"])
+    max_vertices = int(schema["x-max-vertices"])
+    out: list[tuple[int, str, str]] = []
+    labels = table.column("polygon_label").to_pylist() if "polygon_label" in table.column_names else None
+    if labels is not None:
+        for row, row_labels in enumerate(labels):
+            for i, label in enumerate(row_labels or []):
+                if label is not None and label not in known:
+                    out.append((row, f"polygon_label[{i}]", f"polygon {i}: unknown label '{label}' (known: traversable, "
+                                "non_traversable and the appendix's surface names, schemas/sample.traversability.v1.json)"))
+    if "polygon_xy_px" in table.column_names:
+        xy, offsets, first = _polygons(table)
+        n_poly = np.diff(first)
+        row_of = np.repeat(np.arange(table.num_rows), n_poly)
+        big = np.iinfo(np.int32).max  # no size column to check against: bounds are not checked
+        w = column_numpy(table.column("image_width")) if "image_width" in names else np.full(table.num_rows, big)
+        h = column_numpy(table.column("image_height")) if "image_height" in names else np.full(table.num_rows, big)
+        for p in np.flatnonzero(~polygons_ok(xy, offsets, w[row_of], h[row_of], max_vertices)):
+            row, i = int(row_of[p]), int(p - first[row_of[p]])
+            label = labels[row][i] if labels is not None and labels[row] is not None and i < len(labels[row]) else None
+            what = f"polygon {i}" + (f" ({label})" if label is not None else "")
+            for msg in polygon_problems(xy[offsets[p] : offsets[p + 1]], int(w[row]), int(h[row]), max_vertices):
+                out.append((row, f"polygon_xy_px[{i}]", f"{what}: {msg}"))
+        if labels is not None:
+            for row in range(table.num_rows):
+                if labels[row] is not None and len(labels[row]) != n_poly[row]:
+                    out.append((row, "polygon_label", f"{len(labels[row])} labels for {n_poly[row]} polygons "
+                                "(polygon_label and polygon_xy_px need one entry per polygon)"))
+    if {"key", "source_id"} <= names:
+        for row, (key, src) in enumerate(zip(keys, table.column("source_id").to_pylist(), strict=True)):
+            if key is not None and not key.startswith(f"{src}/"):
+                out.append((row, "key", f"does not start with its source_id '{src}/'"))
+    return out
+
+
 def _count(table: pa.Table, column: str) -> Counter:
     col = table.column(column).combine_chunks()
     if pa.types.is_list(col.type):
@@ -326,9 +398,17 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
         rep.keys.extend(keys)
     rep.rows += table.num_rows
     for v in checker(table):
+        if task.schema_name == TRAVERSABILITY and v.field == "polygon_label" and v.message.startswith("an item is not one of"):
+            continue  # reported per polygon, with its index, by _traversability_problems
         for row in v.rows:
             add(Problem(rel, keys[int(row)], v.field, v.message))
-    for row, fld, msg in _semantic_problems(table, keys) + _plausibility_problems(table, task.limits):
+    if task.schema_name == POINT_GOAL:
+        extra = _semantic_problems(table, keys) + _plausibility_problems(table, task.limits)
+    elif task.schema_name == TRAVERSABILITY:
+        extra = _traversability_problems(table, keys)
+    else:
+        extra = []
+    for row, fld, msg in extra:
         add(Problem(rel, keys[row], fld, msg))
     for column, expected in (("family", file_family), ("split", file_split)):
         if expected is None or column not in names:
@@ -379,7 +459,7 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
 def validate(
     path: Path,
     *,
-    schema_name: str = "sample.point_goal.v1",
+    schema_name: str | None = None,
     images: str = "decode",
     workers: int = 1,
     progress: bool = True,
@@ -388,6 +468,8 @@ def validate(
 
     Args:
         path: dataset folder or one `.parquet` file (manifest checks are skipped for a lone file).
+        schema_name: the row schema to check against where the manifest names none (None: a lone
+            file's own, from its Arrow metadata, else sample.point_goal.v1).
         images: "decode" every present image, check JPEG markers only ("header"), or skip ("none").
         workers: processes checking files in parallel.
 
@@ -401,6 +483,7 @@ def validate(
     manifest: dict[str, Any] | None = None
     if path.is_file():
         root, rels = path.parent, [path.name]
+        schema_name = schema_name or _own_schema(path)
     elif path.is_dir():
         root = path
         rels = sorted(
@@ -414,6 +497,7 @@ def validate(
             problems.append(Problem(MANIFEST_NAME, None, exc.field, exc.reason))
     else:
         raise SocnavError(path, None, "no such file or folder", "give a dataset folder or a .parquet shard")
+    schema_name = schema_name or POINT_GOAL
     if manifest is not None and manifest.get("kind") == "trajectory.v1":  # plan_trajectories output
         from .sim.check import validate_trajectories
 
@@ -456,6 +540,20 @@ def validate(
         problems.extend(rep.problems)
     problems.extend(_global_checks(reports, manifest))
     return Report(str(path), problems, len(rels), sum(r.rows for r in reports))
+
+
+def _own_schema(path: Path) -> str | None:
+    """The row schema a shard names in its Arrow metadata (the writers record it), if one known here."""
+    try:
+        pf = open_shard(path)
+    except SocnavError:
+        return None  # unreadable: _check_file reports it
+    try:
+        meta = pf.schema_arrow.metadata or {}
+    finally:
+        pf.close()
+    name = meta.get(b"socnav.schema", b"").decode("utf-8", "replace")
+    return name if name in ROW_SCHEMAS else None
 
 
 def _file_entry_problems(files: list[dict[str, Any]]) -> list[Problem]:

@@ -84,3 +84,12 @@ def test_train_benchmark_runs():
                  "| straight_to_goal |", "MAOE all, model / better baseline", "overfit: flow (main) loss after",
                  "peak RSS, tiny training run, MiB"):
         assert line in res.stdout, res.stdout
+
+
+@pytest.mark.slow
+def test_render_benchmark_runs():
+    res = subprocess.run([sys.executable, "bench/render.py", "--quick"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert res.returncode == 0, res.stderr
+    for line in ("scene: synthetic city", "RESULT render+jpeg/cast ratio", "render + JPEG / cast alone, 224x224",
+                 "time to render 1 km at 5 fps"):
+        assert line in res.stdout, res.stdout

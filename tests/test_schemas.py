@@ -36,18 +36,22 @@ def test_arrow_schema_follows_the_json_schema():
     assert set(binary_fields(SAMPLE)) == {f"obs_jpeg_{k}" for k in range(js["x-history"])}
     for name, prop in js["properties"].items():
         typ = arrow.field(name).type
+        kind = prop.get("type")
+        if isinstance(kind, list):  # ["T", "null"]: an optional value, a nullable column of T
+            assert arrow.field(name).nullable and "null" in kind
+            kind = next(k for k in kind if k != "null")
         if prop.get("x-arrow") == "binary":
             assert typ == pa.binary()
-        elif prop.get("type") == "array":
+        elif kind == "array":
             if "minItems" in prop and prop.get("minItems") == prop.get("maxItems"):
                 assert pa.types.is_fixed_size_list(typ) and typ.list_size == prop["minItems"]
             else:
                 assert pa.types.is_list(typ)
-        elif prop.get("type") == "integer":
+        elif kind == "integer":
             assert pa.types.is_integer(typ)
-        elif prop.get("type") == "number":
+        elif kind == "number":
             assert pa.types.is_floating(typ)
-        elif prop.get("type") == "boolean":
+        elif kind == "boolean":
             assert typ == pa.bool_()
         else:
             assert typ == pa.string()

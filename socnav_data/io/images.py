@@ -35,6 +35,23 @@ def encode_png(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def encode_png_ids(ids: np.ndarray) -> bytes:
+    """[H, W] uint8 ids (class-id maps) -> a lossless single-channel PNG."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(ids, dtype=np.uint8))
+    if not ok:
+        raise ImageError(None, None, f"PNG encoding failed for an id map of shape {ids.shape}")
+    return buf.tobytes()
+
+
+def decode_png_ids(data: bytes, where: str | None = None) -> np.ndarray:
+    """A single-channel PNG (`encode_png_ids`) -> [H, W] uint8; raises `ImageError` naming `where`."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if img is None or img.ndim != 2 or img.dtype != np.uint8:
+        what = "not a PNG OpenCV can read" if img is None else f"a {img.dtype} image of shape {img.shape}"
+        raise ImageError(where, None, f"{what}, expected a single-channel 8-bit id map")
+    return img
+
+
 def decode_jpeg(data: bytes, where: str | None = None) -> np.ndarray:
     """Image bytes (JPEG, PNG, ... anything OpenCV reads) -> [H, W, 3] uint8 RGB; raises `ImageError`.
 

@@ -299,6 +299,13 @@ def row_group_sizes(path: Path) -> list[int]:
 def column_numpy(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
     """A (nested) fixed-size-list or scalar numeric column as a dense numpy array [N, ...]."""
     arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    if arr.null_count and pa.types.is_fixed_size_list(arr.type):
+        # An optional column (map_xy_m of non-sim rows): null rows become NaN, the others keep their values.
+        valid = arr.is_valid().to_numpy(zero_copy_only=False)
+        inner = column_numpy(arr.filter(arr.is_valid()))
+        out = np.full((len(arr), *inner.shape[1:]), np.nan)
+        out[valid] = inner
+        return out
     shape = [len(arr)]
     while pa.types.is_fixed_size_list(arr.type):
         shape.append(arr.type.list_size)

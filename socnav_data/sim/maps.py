@@ -490,8 +490,12 @@ def load_semantic(legend_path: Path, map_id: str | None = None, limits: MapLimit
           - {id: 2, name: bike_lane}                     # not traversable, likewise
           - {id: 3, name: courtyard, traversable: true}  # names outside the table must say
           - {id: 4, name: lawn, color: [0, 200, 0]}      # RGB label images match by colour
+          - {id: 5, name: kiosk, traversable: false, render: {rgb: [200, 40, 40], height_m: 2.2}}
 
-    Traversable = cells whose class is socially traversable; unlisted ids are an error.
+    Traversable = cells whose class is socially traversable; unlisted ids are an error. `render`
+    (optional) says how the scene builder draws the class (`sim/scene.py`): its colour and its extrusion
+    height in metres (0: flat ground); either key may be given, and a class outside the scene's class
+    table (`sim/classes.py`) needs both. It is kept in `source["classes"][id]["render"]`.
     """
     legend_path = Path(legend_path)
     rec = _yaml(legend_path)  # YAML is a superset of JSON
@@ -509,6 +513,7 @@ def load_semantic(legend_path: Path, map_id: str | None = None, limits: MapLimit
     limits.check_extent(legend_path, "resolution", img.shape[0], img.shape[1], res)
     ids: dict[int, tuple[str, bool]] = {}
     colours: dict[tuple[int, int, int], int] = {}
+    renders: dict[int, dict[str, Any]] = {}
     for k, c in enumerate(classes):
         where = f"classes[{k}]"
         if not isinstance(c, dict) or not isinstance(c.get("id"), int) or not isinstance(c.get("name"), str):
@@ -533,6 +538,8 @@ def load_semantic(legend_path: Path, map_id: str | None = None, limits: MapLimit
             if not (isinstance(col, list) and len(col) == 3 and all(isinstance(v, int) and 0 <= v <= 255 for v in col)):
                 raise MapError(legend_path, f"{where}.color", f"{show(col)} is not [r, g, b] in 0..255")
             colours[tuple(col)] = c["id"]
+        if "render" in c:
+            renders[c["id"]] = _render_entry(legend_path, f"{where}.render", c["render"])
     if img.ndim == 3:
         if not colours:
             raise MapError(legend_path, "classes", f"{image.name} is a colour image: give each class a color [r, g, b]")
@@ -557,17 +564,56 @@ def load_semantic(legend_path: Path, map_id: str | None = None, limits: MapLimit
         map_id=map_id or _map_id(legend_path), traversable=trav, resolution_m=res, origin_xy_m=(ox, oy), origin_yaw_rad=oyaw,
         labels=labels.astype(np.int32),
         source={"loader": "semantic", "files": _files(legend_path, image),
-                "classes": {str(i): {"name": n, "traversable": t} for i, (n, t) in sorted(ids.items())}},
+                "classes": {str(i): {"name": n, "traversable": t, **({"render": renders[i]} if i in renders else {})}
+                            for i, (n, t) in sorted(ids.items())}},
     )
+
+
+MAX_RENDER_HEIGHT_M = 1000.0  # taller than any building: a larger value is a unit mistake
+
+
+def _render_entry(path: Path, where: str, rec: Any) -> dict[str, Any]:
+    """A legend class's `render: {rgb: [r, g, b], height_m: h}` checked: every problem in one `MapError`."""
+    if not isinstance(rec, dict) or not rec:
+        raise MapError(path, where, f"{show(rec)} is not a mapping with rgb and/or height_m",
+                       "write render: {rgb: [r, g, b], height_m: h}")
+    problems = [f"unknown key '{k}'" for k in rec if k not in ("rgb", "height_m")]
+    out: dict[str, Any] = {}
+    if "rgb" in rec:
+        col = rec["rgb"]
+        if isinstance(col, list) and len(col) == 3 and all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255
+                                                           for v in col):
+            out["rgb"] = [int(v) for v in col]
+        else:
+            problems.append(f"rgb {show(col)} is not [r, g, b] in 0..255")
+    if "height_m" in rec:
+        h = rec["height_m"]
+        if isinstance(h, (int, float)) and not isinstance(h, bool) and math.isfinite(h) and 0 <= h <= MAX_RENDER_HEIGHT_M:
+            out["height_m"] = float(h)
+        else:
+            problems.append(f"height_m {show(h)} is not a number of metres in [0, {MAX_RENDER_HEIGHT_M:g}]")
+    if problems:
+        raise MapError(path, where, "; ".join(problems), "write render: {rgb: [r, g, b], height_m: h} (height 0: flat)")
+    return out
+
+
+MESH_MAP_SUFFIXES = (".ply", ".obj", ".glb", ".gltf")
+MESH_MAP_RESOLUTION_M = 0.1  # cells of the occupancy map derived from a mesh
 
 
 def load_map(path: Path, *, movingai_resolution_m: float = 1.0, limits: MapLimits = DEFAULT_LIMITS) -> OccupancyMap:
     """Any supported map by its file: `.map` MovingAI; `.yaml/.yml/.json` a map_server YAML, or a semantic
-    legend when it lists `classes`. Maps outside `limits` are refused (`MapError`)."""
+    legend when it lists `classes`; a mesh (`.ply .obj .glb .gltf`, with its optional sidecar YAML): the
+    occupancy map derived from it by `scene.occupancy_from_scene` at `MESH_MAP_RESOLUTION_M`. Maps outside
+    `limits` are refused (`MapError`); a mesh that cannot be read is a `SceneError`."""
     path = Path(path)
+    if path.suffix.lower() in MESH_MAP_SUFFIXES:
+        from .scene import load_mesh_scene, occupancy_from_scene  # lazy: scene imports this module
+
+        return occupancy_from_scene(load_mesh_scene(path), MESH_MAP_RESOLUTION_M, limits=limits)
     if path.suffix == ".map":
         return load_movingai(path, movingai_resolution_m, limits=limits)
     if path.suffix in (".yaml", ".yml", ".json"):
         return load_semantic(path, limits=limits) if "classes" in _yaml(path) else load_ros_map(path, limits=limits)
     raise MapError(path, None, f"unknown map format '{path.suffix}'",
-                   "give a map_server .yaml, a semantic legend .yaml/.json, or a MovingAI .map")
+                   "give a map_server .yaml, a semantic legend .yaml/.json, a MovingAI .map, or a mesh .ply/.obj/.glb/.gltf")
