@@ -26,10 +26,11 @@ Per image size (the `person` camera's optics: 90 deg horizontal field of view, 1
    alone (one thread) on the rays of the very frames the stage wrote (their poses read back from the
    Episodes, the same people added). Skipped with `--quick`.
 
-Target: 2 / 1 >= `--target` (0.7) at every size, and 4 / its cast alone >= `--target`. Also printed: frames per CPU-second of 2 (process time,
-all threads), and the time to render 1 km of trajectory at 5 frames/s (1000 m / 1.2 m/s x 5 = 4,167
-frames), extrapolated from the frames/s of 3 at 224x224. `--quick` (4 poses, one repeat) checks the
-mechanics only: no target applies. Exit 1 when a target is missed.
+Target: 2 / 1 >= `--target` (0.7) at every size, and 4 / its cast alone >= `--target`. Also printed:
+frames per CPU-second of 2 (process time, all threads), and the time to render 1 km of trajectory at
+5 frames/s (1000 m / 1.2 m/s x 5 = 4,167 frames), extrapolated from the frames/s of 3 at 224x224.
+`--quick` (4 poses, one repeat) checks the mechanics only: no target applies. Exit 1 when a target is
+missed.
 """
 
 from __future__ import annotations

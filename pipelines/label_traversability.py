@@ -15,7 +15,6 @@ Same Episodes and config give byte-identical shards.
 
 from __future__ import annotations
 
-import json
 import logging
 import shutil
 from collections import Counter

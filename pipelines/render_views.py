@@ -41,7 +41,7 @@ import numpy as np
 from socnav_data.config import NonNegativeInt, PositiveFloat, Seed, Share
 from socnav_data.engine import run_items
 from socnav_data.episode import EPISODE_SCHEMA, Camera, EpisodeMeta, PoseTrack, ScaleRecord, TagSpan, write_episode
-from socnav_data.errors import ConfigError, InsideGeometryError, OutsideSceneError, SocnavError, TrajectoryError
+from socnav_data.errors import ConfigError, InsideGeometryError, OutsideSceneError, TrajectoryError
 from socnav_data.io.images import encode_jpeg, encode_png_ids
 from socnav_data.io.shards import iter_row_groups
 from socnav_data.manifest import (

@@ -153,7 +153,8 @@ def test_auto_traversability_labels_of_the_rendered_frames_validate(rendered, tm
     report = validate(out, progress=False)
     assert report.ok, report.problems[:5]
     rows = read_columns(next(out.rglob("*.parquet")), ["key", "source_id", "polygon_label", "label_source", "mask_iou"])
-    assert set(rows["label_source"]) == {"auto_render"} and all(k.startswith(s) for k, s in zip(rows["key"], rows["source_id"]))
+    assert set(rows["label_source"]) == {"auto_render"}
+    assert all(k.startswith(s) for k, s in zip(rows["key"], rows["source_id"], strict=True))
     assert all(labels for labels in rows["polygon_label"])
     again = label_traversability.run(cfg, [rendered], tmp_path / "again", progress=False)
     assert [f["sha256"] for f in again.manifest["files"]] == [f["sha256"] for f in res.manifest["files"]]
