@@ -55,9 +55,9 @@ DEMO_STREET = StreetSpec(duration_s=16.0, stop_at_s=6.0, stop_for_s=2.0, turn_at
 # Seconds, not minutes: small observations and few steps (the mechanics, not a useful policy).
 DEMO_TRAIN = replace(train_stage.PRESETS["tiny"], steps=40, batch_size=16, image_height=48, image_width=64,
                      checkpoint_every=40, optim=replace(train_stage.PRESETS["tiny"].optim, warmup_steps=5))
-# D_sim views: 4 of the city's standard trajectories and their recoveries, walked at 1.2 m/s and rendered
+# D_sim views: 6 of the city's standard trajectories and their recoveries, walked at 1.2 m/s and rendered
 # at 2 fps (samples are cut at 1 Hz); one recording per standard trajectory, so every split gets some.
-DEMO_RENDER = replace(render_views.PRESETS["default"], max_trajectories=4, split_unit="trajectory",
+DEMO_RENDER = replace(render_views.PRESETS["default"], max_trajectories=6, split_unit="trajectory",
                       timing=WalkTiming(frame_rate_hz=2.0, pose_rate_hz=10.0))
 DEMO_LABELS = replace(label_traversability.PRESETS["small"], frame_stride=2)
 

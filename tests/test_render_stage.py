@@ -11,7 +11,7 @@ import pytest
 
 from pipelines import build_samples, plan_trajectories, render_views
 from socnav_data.episode import read_episode
-from socnav_data.errors import ConfigError, OutputExistsError
+from socnav_data.errors import ConfigError, OutputExistsError, TrajectoryError
 from socnav_data.io.shards import read_columns
 from socnav_data.manifest import tree_digest
 from socnav_data.sim.render import CameraSpec
@@ -119,13 +119,25 @@ def test_a_scene_the_trajectories_were_not_planned_on_is_refused(planned, tmp_pa
         render_views.run(FAST, plan, other, tmp_path / "out", progress=False)
 
 
-def test_a_camera_inside_walls_drops_every_frame_as_a_counted_skip(planned, tmp_path):
+def test_a_camera_against_a_surface_drops_its_frames_as_inside_geometry(planned, tmp_path):
     yml, plan = planned
-    # A 30 m camera is far above the 2.5 m walls ... and a 0.05 m camera sees the ground 5 cm away: fine.
-    # Inside geometry: lower the walls' threshold to nothing and demand the view be farther than 100 m.
-    cfg = replace(FAST, inside_min_depth_m=100.0, inside_share=0.01, max_trajectories=1)
-    with pytest.raises(Exception, match="inside geometry|none of"):
+    # 10 cm above the ground, looking straight down: every pixel is nearer than 0.2 m.
+    cfg = replace(FAST, camera=replace(CAMERA, mount_height_m=0.1, pitch_deg=89.0), max_trajectories=1)
+    with pytest.raises(TrajectoryError, match=r"none of \d+ trajectories rendered; first: \[inside_geometry\]"):
         render_views.run(cfg, plan, yml, tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists() and not (tmp_path / ".out.partial").exists()
+
+
+def test_trajectories_leaving_a_smaller_scene_are_skipped_as_outside_scene(planned, tmp_path):
+    from socnav_data.io.meshes import export_mesh
+    from socnav_data.sim.maps import OccupancyMap
+    from socnav_data.sim.scene import scene_from_map
+
+    _, plan = planned
+    free = np.ones((40, 40), bool)  # a 10 m x 10 m yard at the city's corner: the trajectories leave it
+    yard = export_mesh(tmp_path / "yard.ply", scene_from_map(OccupancyMap("yard", free, 0.25)))
+    with pytest.raises(TrajectoryError, match=r"\[outside_scene\].*outside the scene"):
+        render_views.run(FAST, plan, yard, tmp_path / "out", progress=False)
 
 
 def test_the_recorded_intrinsics_are_colmaps_and_the_class_maps_match_the_frames(rendered):
