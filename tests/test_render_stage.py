@@ -180,3 +180,25 @@ def test_episodes_without_class_maps_are_counted_skips(tmp_path):
     make_episode(tmp_path / "eps", "plain", seed=1)
     with pytest.raises(NoSamplesError, match="bad_episode"):
         label_traversability.run(label_traversability.PRESETS["small"], [tmp_path / "eps"], tmp_path / "out", progress=False)
+
+
+def test_shards_written_before_the_map_columns_still_validate(rendered, tmp_path):
+    """The map columns are optional additions to sample.point_goal.v1: older shards lack them and stay valid."""
+    import pyarrow.parquet as pq
+
+    from socnav_data.manifest import sha256_file
+    from socnav_data.validate import validate
+
+    out = tmp_path / "samples"
+    build_samples.run(build_samples.PRESETS["small"], [rendered], out, progress=False)
+    manifest = json.loads((out / "_manifest.json").read_text())
+    for f in manifest["files"]:
+        path = out / f["path"]
+        table = pq.read_table(path)
+        old = table.drop_columns(["map_id", "map_xy_m", "map_yaw_rad"])
+        old = old.replace_schema_metadata(table.schema.metadata)
+        pq.write_table(old, path, row_group_size=10)
+        f["sha256"], f["bytes"] = sha256_file(path), path.stat().st_size
+    (out / "_manifest.json").write_text(json.dumps(manifest))
+    report = validate(out, images="none", progress=False)
+    assert report.ok, report.problems[:3]
