@@ -18,17 +18,17 @@ from pathlib import Path
 from typing import Any
 
 from socnav_data.config import PositiveInt, raise_problems
-from socnav_data.engine import run_items
-from socnav_data.episode import find_episodes, read_episode
-from socnav_data.errors import EpisodeError, NoSamplesError, SocnavError
-from socnav_data.io.shards import ShardWriter, iter_row_groups, row_group_sizes, write_rows_streaming
-from socnav_data.manifest import config_dict, inputs_digest, tree_digest, write_json_atomic, write_manifest
+from socnav_data.episode import read_episode
+from socnav_data.errors import NoSamplesError, SocnavError
+from socnav_data.io.shards import write_rows_streaming
+from socnav_data.manifest import config_dict, inputs_digest, write_json_atomic, write_manifest
 from socnav_data.pose_checks import PoseChecks, drop_across_jumps, pose_jump_spans
 from socnav_data.samples import GOAL_POLICIES, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
+from ._units import merge_units, run_units, scan_episodes
 
 STAGE = "build_samples"
 log = logging.getLogger(__name__)
@@ -115,40 +115,6 @@ def _build_unit(unit: _Unit) -> dict[str, Any]:
     return info
 
 
-def _finished_unit(path: Path) -> dict[str, Any] | None:
-    """The stats of a unit an earlier run finished (its file opens with as many rows), else None."""
-    stats_path = path.with_suffix(".json")
-    if not (stats_path.is_file() and path.is_file()):
-        return None
-    try:
-        info = json.loads(stats_path.read_text())
-        return info if sum(row_group_sizes(path)) == info["samples"] else None
-    except (OSError, ValueError, KeyError, SocnavError):
-        return None  # a damaged unit is rebuilt
-
-
-def _scan(paths: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, str]]]:
-    """Episode folders -> (entries with id, family, recording and digest; skipped items)."""
-    entries: list[dict[str, Any]] = []
-    skipped: list[dict[str, str]] = []
-    seen: dict[str, str] = {}
-    for d in find_episodes(paths):
-        try:
-            rec = json.loads((d / "episode.json").read_text())
-            ep_id, rec_id = rec["id"], rec["recording_id"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            skipped.append({"item": str(d.name), "code": EpisodeError.code, "reason": f"episode.json unreadable: {exc}"})
-            continue
-        if ep_id in seen:
-            skipped.append({"item": str(d.name), "code": "duplicate_episode_id",
-                            "reason": f"{d.parent.name}/{d.name}: id '{ep_id}' also in {seen[ep_id]}; ids must be unique"})
-            continue
-        seen[ep_id] = f"{d.parent.name}/{d.name}"
-        entries.append({"dir": d, "id": ep_id, "recording_id": rec_id, "sha256": tree_digest(d)})
-    entries.sort(key=lambda e: e["id"])
-    return entries, skipped
-
-
 def run(
     cfg: Config,
     inputs: list[Path],
@@ -180,7 +146,7 @@ def run(
 def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, workers: int, progress: bool,
          verify: bool) -> StageResult:
     log.info("build_samples config: %s", json.dumps(config_dict(cfg), sort_keys=True))
-    entries, skipped = _scan(inputs)
+    entries, skipped = scan_episodes(inputs)
     inputs_list = [{"id": e["id"], "sha256": e["sha256"]} for e in entries]
     digest = inputs_digest(inputs_list)
     chash = config_hash(cfg)
@@ -195,25 +161,18 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     staging = partial_dir(out_dir)
     units_dir = staging / "_units" / chash[:16]
     units_dir.mkdir(parents=True, exist_ok=True)
-    todo, infos = [], {}
-    for e in entries:
-        path = units_dir / f"{e['id']}-{e['sha256'][:16]}.parquet"
-        finished = _finished_unit(path)
-        if finished is not None:  # finished by an earlier, interrupted run
-            infos[e["id"]] = finished
-            continue
-        unit = _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows, cfg.poses)
-        todo.append((e["id"], unit))
-    dirs = {e["id"]: e["dir"] for e in entries}
-    for res in run_items(_build_unit, todo, workers=workers, desc="episodes", progress=progress):
-        if res.ok:
-            infos[res.item_id] = res.value
-        else:
-            reason = _relative(res.message, dirs[res.item_id])
-            skipped.append({"item": res.item_id, "code": res.code, "reason": reason})
-            log.warning("skipped %s: %s", res.item_id, reason)
 
-    files = _merge(cfg, entries, infos, units_dir, staging)
+    def unit(e: dict[str, Any], path: Path) -> _Unit:
+        return _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows, cfg.poses)
+
+    infos, unit_skips, reused = run_units(_build_unit, entries, units_dir, unit, workers=workers, progress=progress)
+    skipped += unit_skips
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for e in entries:
+        info = infos.get(e["id"])
+        if info and info["samples"] > 0:
+            groups.setdefault((info["family"], info["split"]), []).append(e)
+    files = merge_units(sorted(groups.items()), units_dir, staging, SAMPLE_SCHEMA, cfg.rows_per_file, cfg.row_group_rows)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
     if manifest["counts"]["total"] == 0:
         shutil.rmtree(staging, ignore_errors=True)  # an empty dataset is refused, never written
@@ -226,7 +185,7 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     commit_output(staging, out_dir)
     summary = _summary(manifest)
     log.info(summary)
-    return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, len(entries) - len(todo))
+    return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, reused)
 
 
 # What to do about each reason a run can end with no sample (drop reasons of samples.py and skip codes).
@@ -253,37 +212,6 @@ def _no_samples(episodes: int, manifest: dict[str, Any]) -> NoSamplesError:
     examples = "; ".join(s["reason"] for s in manifest["skipped"][:2])
     return NoSamplesError(None, None, f"no samples from {episodes} Episode(s): {listing}"
                           + (f" ({examples})" if examples else ""), hints or None)
-
-
-def _relative(message: str, episode_dir: Path) -> str:
-    """A skip reason without the folder the episodes were read from (manifests hold no such paths)."""
-    for prefix in {str(episode_dir.resolve().parent), str(episode_dir.parent)}:
-        if prefix not in ("", "."):
-            message = message.replace(prefix + "/", "")
-    return message
-
-
-def _merge(cfg: Config, entries, infos, units_dir: Path, staging: Path) -> list[dict[str, Any]]:
-    """Stream unit files, in episode-id order, into the final shards of each (family, split)."""
-    for stale in staging.iterdir():  # shards an interrupted earlier run left: rewritten from scratch
-        if stale.name != "_units":
-            shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for e in entries:
-        info = infos.get(e["id"])
-        if info and info["samples"] > 0:
-            groups.setdefault((info["family"], info["split"]), []).append(e)
-    files: list[dict[str, Any]] = []
-    for (family, split), members in sorted(groups.items()):
-        writer = ShardWriter(staging, family, split, SAMPLE_SCHEMA, cfg.rows_per_file, cfg.row_group_rows)
-        for e in members:
-            for table in iter_row_groups(units_dir / f"{e['id']}-{e['sha256'][:16]}.parquet"):
-                writer.write_table(table)
-        files.extend(
-            {"path": f.path, "family": f.family, "split": f.split, "samples": f.samples, "sha256": f.sha256, "bytes": f.bytes}
-            for f in writer.close()
-        )
-    return files
 
 
 def _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped) -> dict[str, Any]:

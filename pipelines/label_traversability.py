@@ -25,18 +25,17 @@ from typing import Any
 import numpy as np
 
 from socnav_data.config import PositiveInt, Share
-from socnav_data.engine import run_items
 from socnav_data.episode import read_episode
 from socnav_data.errors import EpisodeError, NoSamplesError, SocnavError
 from socnav_data.io.images import decode_png_ids
-from socnav_data.io.shards import ShardWriter, iter_row_groups, read_rows, write_rows_streaming
+from socnav_data.io.shards import read_rows, write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, write_json_atomic, write_manifest
 from socnav_data.plots import polygon_sheet
 from socnav_data.sim.traversability import PolygonSpec, auto_label
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
-from .build_samples import _finished_unit, _relative, _scan
+from ._units import merge_units, run_units, scan_episodes
 
 STAGE = "label_traversability"
 SCHEMA = "sample.traversability.v1"
@@ -135,7 +134,7 @@ def run(cfg: Config, inputs: list[Path], out_dir: Path, *, overwrite: bool = Fal
 
 def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, workers: int, progress: bool,
          verify: bool) -> StageResult:
-    entries, skipped = _scan(inputs)
+    entries, skipped = scan_episodes(inputs)
     inputs_list = [{"id": e["id"], "sha256": e["sha256"]} for e in entries]
     digest = inputs_digest(inputs_list)
     chash = config_hash(cfg)
@@ -149,36 +148,13 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     staging = partial_dir(out_dir)
     units_dir = staging / "_units" / chash[:16]
     units_dir.mkdir(parents=True, exist_ok=True)
-    todo, infos = [], {}
-    for e in entries:
-        path = units_dir / f"{e['id']}-{e['sha256'][:16]}.parquet"
-        finished = _finished_unit(path)
-        if finished is not None:
-            infos[e["id"]] = finished
-        else:
-            todo.append((e["id"], _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg)))
-    dirs = {e["id"]: e["dir"] for e in entries}
-    for res in run_items(label_episode, todo, workers=workers, desc="episodes", progress=progress):
-        if res.ok:
-            infos[res.item_id] = res.value
-        else:
-            reason = _relative(res.message, dirs[res.item_id])
-            skipped.append({"item": res.item_id, "code": res.code, "reason": reason})
-            log.warning("skipped %s: %s", res.item_id, reason)
-    for stale in staging.iterdir():
-        if stale.name != "_units":
-            shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
-    files: list[dict[str, Any]] = []
-    for split in SPLITS:
-        members = [e for e in entries if infos.get(e["id"], {}).get("samples") and infos[e["id"]]["split"] == split]
-        if not members:
-            continue
-        writer = ShardWriter(staging, FAMILY, split, SCHEMA, cfg.rows_per_file, cfg.row_group_rows)
-        for e in members:
-            for table in iter_row_groups(units_dir / f"{e['id']}-{e['sha256'][:16]}.parquet"):
-                writer.write_table(table)
-        files.extend({"path": f.path, "family": f.family, "split": f.split, "samples": f.samples, "sha256": f.sha256,
-                      "bytes": f.bytes} for f in writer.close())
+    infos, unit_skips, reused = run_units(label_episode, entries, units_dir,
+                                          lambda e, path: _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg),
+                                          workers=workers, progress=progress)
+    skipped += unit_skips
+    labelled = [e for e in entries if infos.get(e["id"], {}).get("samples")]
+    groups = [((FAMILY, split), [e for e in labelled if infos[e["id"]]["split"] == split]) for split in SPLITS]
+    files = merge_units([g for g in groups if g[1]], units_dir, staging, SCHEMA, cfg.rows_per_file, cfg.row_group_rows)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
     if manifest["counts"]["total"] == 0:
         shutil.rmtree(staging, ignore_errors=True)
@@ -192,7 +168,7 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     commit_output(staging, out_dir)
     summary = _summary(manifest)
     log.info(summary)
-    return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, len(entries) - len(todo))
+    return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, reused)
 
 
 def _picture(staging: Path, files: list[dict[str, Any]], n: int = 6) -> None:

@@ -141,22 +141,19 @@ def stationary_spans(
         return []
     dt_s = np.diff(t) / NS_PER_S
     speed = np.hypot(np.diff(x_m), np.diff(y_m)) / np.where(dt_s > 0, dt_s, np.inf)
-    slow = speed < max_speed_mps
     spans: list[tuple[int, int]] = []
-    i = 0
-    m = slow.shape[0]
-    while i < m:
-        if not slow[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < m and slow[j + 1]:
-            j += 1
+    for i, j in true_runs(speed < max_speed_mps):  # slow steps i..j span poses i..j+1
         start, end = int(t[i]), int(t[j + 1])
         if (end - start) / NS_PER_S >= min_duration_s:
             spans.append((start, end))
-        i = j + 1
     return spans
+
+
+def true_runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) indices, inclusive, of each run of consecutive True values of a 1-D array."""
+    f = np.concatenate([[False], np.asarray(flags, dtype=bool), [False]])
+    edges = np.flatnonzero(f[1:] != f[:-1])  # starts at even positions, ends (exclusive) at odd ones
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def align_2d(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float, float]:

@@ -15,6 +15,7 @@ import pytest
 
 from pipelines import build_samples
 from pipelines._stage import partial_dir
+from pipelines._units import scan_episodes
 from socnav_data.errors import ConfigError, OutputExistsError
 from socnav_data.manifest import read_manifest
 from socnav_data.samples import SampleSpec
@@ -94,7 +95,7 @@ def test_resume_reuses_finished_units_and_ignores_debris(tmp_path, episodes_dir)
     # What a run killed mid-way leaves: one finished unit, a half-written unit, a half-written shard.
     staging = partial_dir(out)
     chash = build_samples.config_hash(CFG)
-    entries, _ = build_samples._scan([episodes_dir])
+    entries, _ = scan_episodes([episodes_dir])
     units = staging / "_units" / chash[:16]
     e = entries[0]
     unit = build_samples._Unit(str(e["dir"]), str(units / f"{e['id']}-{e['sha256'][:16]}.parquet"), "train",

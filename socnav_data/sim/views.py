@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 from ..config import NonNegativeFloat, PositiveFloat, PositiveInt
 from ..episode import TagSpan
 from ..errors import ConfigError
-from ..geometry import NS_PER_S, wrap_angle
+from ..geometry import NS_PER_S, true_runs, wrap_angle
 from . import classes
 from .maps import OccupancyMap
 from .scene import Person
@@ -206,16 +206,4 @@ def frame_tags(class_id: np.ndarray, instance: np.ndarray, ground_class: int, sp
 
 def flag_spans(name: str, stamps_ns: np.ndarray, flags: np.ndarray) -> list[TagSpan]:
     """TagSpans `name` over each run of consecutive flagged frames (from its first to its last frame)."""
-    out: list[TagSpan] = []
-    flags = np.asarray(flags, dtype=bool)
-    i, n = 0, len(flags)
-    while i < n:
-        if not flags[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < n and flags[j + 1]:
-            j += 1
-        out.append(TagSpan(name, int(stamps_ns[i]), int(stamps_ns[j])))
-        i = j + 1
-    return out
+    return [TagSpan(name, int(stamps_ns[i]), int(stamps_ns[j])) for i, j in true_runs(flags)]
