@@ -113,6 +113,9 @@ def read_pyarrow(out: Path) -> int:
         cols = {}
         for name, col in zip(table.column_names, table.columns, strict=True):
             arr = col.combine_chunks()
+            if arr.null_count:  # an optional column (map_xy_m of non-sim rows): Python values
+                cols[name] = arr.to_pylist()
+                continue
             shape = [len(arr)]
             while pa.types.is_fixed_size_list(arr.type):
                 shape.append(arr.type.list_size)

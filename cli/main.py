@@ -205,7 +205,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0
     res = train.run(cfg, [Path(p) for p in args.data], Path(args.out), device=args.device,
                     init=Path(args.init) if args.init else None, overwrite=args.overwrite, check_images=args.check_images,
-                    stop_after=args.stop_after, progress=not args.quiet)
+                    stop_after=args.stop_after, progress=not args.quiet, maps=[Path(p) for p in args.maps])
     print(res.summary)
     return 0
 
@@ -433,7 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "RUN/checkpoints/, RUN/metrics.jsonl, RUN/curves.png.")
     p.add_argument("data", nargs="+", help="sample datasets (folders with _manifest.json, written by build-samples)")
     p.add_argument("--out", required=True, help="run folder")
-    p.add_argument("--preset", default="tiny", help="tiny (default), small, regression, pretrain, finetune")
+    p.add_argument("--preset", default="tiny", help="tiny (default), small, regression, pretrain, finetune, safe_grpo")
+    p.add_argument("--maps", nargs="+", default=[], metavar="MAP",
+                   help="safe_grpo: the map files the sim samples were rendered on (the social reward's distance transform)")
     p.add_argument("--steps", type=int, help="training steps (default: the preset's)")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda, cuda:N")
     p.add_argument("--init", help="checkpoint or run folder whose weights start this run (e.g. finetune after pretrain)")

@@ -7,8 +7,10 @@ it is; a rerun with the same config resumes from the last checkpoint (or is up t
 are done), another config needs `overwrite`. Every DATA folder must be a dataset that validates.
 Presets follow the paper's staged training (Training Details): `pretrain` (video + sim, everything
 trains), `finetune` (real; vision, waypoint encoder and fusion frozen: only the action expert and the
-arrived head train; start it with `--init` from a pretrain run), and model sizes `tiny` (< 1 M
-parameters, minutes on 2 cores) and `small` (~8 M), plus `regression`, the plain baseline head.
+arrived head train; start it with `--init` from a pretrain run), `safe_grpo` (sim samples rendered from
+maps; only the action expert trains, by SAFE-GRPO: `--init` from a finetune or pretrain run and `--maps`
+the maps they were rendered on), and model sizes `tiny` (< 1 M parameters, minutes on 2 cores) and
+`small` (~8 M), plus `regression`, the plain baseline head.
 """
 
 from __future__ import annotations
@@ -22,7 +24,16 @@ from pathlib import Path
 from socnav_data.errors import OutputExistsError, UnsafeOutputError, ValidationFailed
 from socnav_data.manifest import read_manifest
 from socnav_data.training.model import ModelSpec
-from socnav_data.training.train import LAST, RUN_RECORD, FamilyWeights, TrainingError, TrainSpec, run_record, train
+from socnav_data.training.train import (
+    LAST,
+    REFERENCE,
+    RUN_RECORD,
+    FamilyWeights,
+    TrainingError,
+    TrainSpec,
+    run_record,
+    train,
+)
 from socnav_data.validate import validate
 
 from ._stage import StageResult, guarded_output
@@ -40,6 +51,10 @@ PRESETS: dict[str, TrainSpec] = {
     "pretrain": TrainSpec(families=FamilyWeights(video=1.0, sim=1.0, real=0.0)),
     "finetune": TrainSpec(families=FamilyWeights(video=0.0, sim=0.0, real=1.0), freeze=("vision", "waypoints", "fusion"),
                           optim=replace(TrainSpec().optim, lr=3e-4, warmup_steps=10)),
+    # The paper's stage 3 on D_sim: 8 contexts x 8 rollouts a step; a small learning rate, as its 5e-7 at scale.
+    "safe_grpo": TrainSpec(objective="safe_grpo", families=FamilyWeights(video=0.0, sim=1.0, real=0.0),
+                           freeze=("vision", "waypoints", "fusion", "arrived"), steps=100, batch_size=8,
+                           checkpoint_every=50, optim=replace(TrainSpec().optim, lr=1e-4, warmup_steps=5)),
 }
 
 
@@ -58,7 +73,7 @@ def _check_data(data: list[Path], images: str, progress: bool) -> None:
 
 def run(cfg: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cpu", init: Path | None = None,
         overwrite: bool = False, check_images: str = "none", stop_after: int | None = None,
-        progress: bool = True) -> StageResult:
+        progress: bool = True, maps: list[Path] | None = None) -> StageResult:
     """Train into `run_dir` (locked for the run); resumes a run of the same config.
 
     Args:
@@ -68,17 +83,19 @@ def run(cfg: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cpu",
         init: a checkpoint or run whose weights start this run (staged training).
         overwrite: replace a run made with another config.
         stop_after: stop after this many steps (checkpointed; a rerun goes on).
+        maps: SAFE-GRPO: the map files the samples were rendered on (their map ids).
     """
     run_dir = Path(run_dir)
     data = [Path(p) for p in data]
-    with guarded_output(run_dir, [*data, *([Path(init)] if init else [])]):
+    maps = [Path(p) for p in maps or []]
+    with guarded_output(run_dir, [*data, *([Path(init)] if init else []), *maps]):
         _check_data(data, check_images, progress)
         done = _existing(cfg, run_dir, overwrite)
         if done is not None:
             return StageResult(STAGE, run_dir, True, {"steps": done},
                                f"train (up to date): steps={done}/{cfg.steps} -> {run_dir}")
         res = train(cfg, data, run_dir, device=device, init=Path(init) if init else None, stop_after=stop_after,
-                    progress=progress)
+                    progress=progress, maps=maps)
     resumed = f" resumed_from={res.resumed_from}" if res.resumed_from else ""
     summary = (f"train: steps={res.step}/{cfg.steps} loss={res.last_loss:.4f} params={res.parameters:,} "
                f"samples_per_s={res.samples_per_s:.1f}{resumed} -> {run_dir} (curves.png, metrics.jsonl)")
@@ -112,7 +129,7 @@ def _existing(cfg: TrainSpec, run_dir: Path, overwrite: bool) -> int | None:
     return None
 
 
-RUN_ENTRIES = {RUN_RECORD, LAST, "metrics.jsonl", "curves.png", "checkpoints"}  # what `train` writes in a run
+RUN_ENTRIES = {RUN_RECORD, LAST, REFERENCE, "metrics.jsonl", "curves.png", "checkpoints"}  # what `train` writes in a run
 
 
 def _clear(run_dir: Path) -> None:

@@ -179,17 +179,23 @@ def trajectory_sheet(episode_dirs: list[Path], out_path: Path, max_recordings: i
 
 
 def training_curves(metrics_jsonl: Path, out: Path, width: int = 720, height: int = 320) -> Path:
-    """Loss curves of a training run (`metrics.jsonl`: total and main loss per step, log scale) as a PNG."""
+    """Curves of a training run (`metrics.jsonl`) as a PNG: total and main loss per step on a log scale, or
+    for a SAFE-GRPO run (rows with `reward_total`) the mean rollout reward and its social term, linear."""
     import json
 
     rows = [json.loads(line) for line in Path(metrics_jsonl).read_text().splitlines() if line.strip()]
     img = np.full((height, width, 3), 255, np.uint8)
     pad_l, pad_r, pad_t, pad_b = 60, 20, 20, 40
     cv2.rectangle(img, (pad_l, pad_t), (width - pad_r, height - pad_b), (200, 200, 200), 1)
+    rl = bool(rows) and "reward_total" in rows[0]
     if rows:
         steps = np.array([r["step"] for r in rows], dtype=np.float64)
-        series = {"loss": (200, 60, 40), "main": (40, 120, 220)}
-        vals = {k: np.log10(np.maximum([r[k] for r in rows], 1e-6)) for k in series}
+        if rl:
+            series = {"reward_total": (40, 160, 60), "reward_social": (40, 120, 220)}
+            vals = {k: np.array([r[k] for r in rows], dtype=np.float64) for k in series}
+        else:
+            series = {"loss": (200, 60, 40), "main": (40, 120, 220)}
+            vals = {k: np.log10(np.maximum([r[k] for r in rows], 1e-6)) for k in series}
         lo = min(v.min() for v in vals.values())
         hi = max(max(v.max() for v in vals.values()), lo + 1e-3)
         s0, s1 = steps.min(), max(steps.max(), steps.min() + 1)
@@ -202,11 +208,12 @@ def training_curves(metrics_jsonl: Path, out: Path, width: int = 720, height: in
         for k, colour in series.items():
             cv2.polylines(img, [xy(steps, vals[k])], False, colour, 1, cv2.LINE_AA)
         for i, (k, colour) in enumerate(series.items()):
-            cv2.putText(img, k, (width - pad_r - 80, pad_t + 18 + 16 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1)
+            cv2.putText(img, k, (width - pad_r - 120, pad_t + 18 + 16 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1)
         for v in (lo, hi):
-            cv2.putText(img, f"{10 ** v:.3g}", (4, int(xy(np.array([s0]), np.array([v]))[0, 1]) + 4),
+            cv2.putText(img, f"{v if rl else 10 ** v:.3g}", (4, int(xy(np.array([s0]), np.array([v]))[0, 1]) + 4),
                         cv2.FONT_HERSHEY_SIMPLEX, 0.4, (80, 80, 80), 1)
-        cv2.putText(img, f"step {int(s0)}..{int(s1)} (loss, log scale)", (pad_l, height - 12),
+        what = "mean rollout reward" if rl else "loss, log scale"
+        cv2.putText(img, f"step {int(s0)}..{int(s1)} ({what})", (pad_l, height - 12),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.45, (80, 80, 80), 1)
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))

@@ -50,6 +50,17 @@ _EPOCH, _START, _SEED, _SEEN_WORKERS, _SAVED_WORKERS, _GENERATION, _RESUMED_WORK
 _MAX_WORKERS = 256
 
 
+def _map_columns(cols: dict[str, Any], rows: list[int]) -> tuple[list[str], torch.Tensor]:
+    """(map ids, "" without a map; anchor map poses [n, 3] float64 (x_m, y_m, yaw_rad), NaN without a
+    map) of `rows` (strings, not None: torch's default collate takes them). Shards written before the map
+    columns have none."""
+    if "map_id" not in cols:
+        return [""] * len(rows), torch.full((len(rows), 3), float("nan"), dtype=torch.float64)
+    xy, yaw = cols["map_xy_m"], cols["map_yaw_rad"]
+    pose = np.stack([np.array([xy[r][0], xy[r][1], yaw[r]], dtype=np.float64) for r in rows])
+    return [cols["map_id"][r] or "" for r in rows], torch.from_numpy(pose)
+
+
 class ShardDataset(IterableDataset):
     """Samples of one split as dicts of tensors.
 
@@ -331,6 +342,8 @@ class ShardDataset(IterableDataset):
         out: dict[str, Any] = {"key": cols["key"][r]}
         for name, dtype in _ARRAYS.items():
             out[name] = torch.tensor(cols[name][r], dtype=dtype)  # a copy: row-group arrays are read-only
+        ids, pose = _map_columns(cols, [r])
+        out["map_id"], out["map_pose"] = ids[0], pose[0]
         jpegs = [cols[name][r] for name in _IMAGES]
         if not self.decode:
             out["obs_jpeg"] = jpegs
@@ -349,6 +362,9 @@ class ShardDataset(IterableDataset):
         out: dict[str, Any] = {"key": [cols["key"][r] for cols, r in refs]}
         for name, dtype in _ARRAYS.items():
             out[name] = torch.from_numpy(np.stack([cols[name][r] for cols, r in refs])).to(dtype)
+        maps = [_map_columns(cols, [r]) for cols, r in refs]
+        out["map_id"] = [ids[0] for ids, _ in maps]
+        out["map_pose"] = torch.stack([pose[0] for _, pose in maps])
         if not self.decode:
             out["obs_jpeg"] = [[cols[name][r] for name in _IMAGES] for cols, r in refs]
             return out

@@ -41,6 +41,7 @@ from ..errors import SocnavError
 from ..io.shards import read_columns
 from ..manifest import read_manifest, write_json_atomic
 from .dataset import FAMILIES, ShardDataset
+from .grpo import GRPOSpec, GRPOStep, MapIndex
 from .model import ModelSpec, Normaliser, Policy, count_parameters
 
 log = logging.getLogger(__name__)
@@ -48,6 +49,7 @@ _STREAM_SEED = {"video": 0, "sim": 1, "real": 2}  # a family's part of its strea
 CHECKPOINTS = "checkpoints"
 LAST = "last_checkpoint.json"
 RUN_RECORD = "run.json"
+REFERENCE = "reference.safetensors"  # SAFE-GRPO: the action expert the stage started from (its KL anchor)
 
 
 class TrainingError(SocnavError):
@@ -91,6 +93,8 @@ class TrainSpec:
     num_workers: NonNegativeInt = 0  # loader processes per stream (0: in the training process)
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     seed: Seed = 0
+    objective: Literal["imitation", "safe_grpo"] = "imitation"  # safe_grpo: RL on sim samples with maps (--maps)
+    grpo: GRPOSpec = field(default_factory=GRPOSpec)
 
 
 @dataclass(frozen=True)
@@ -267,7 +271,7 @@ def _step_seed(seed: int, step: int) -> int:
 
 # -- the loop -----------------------------------------------------------------------------------------
 def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cpu", init: Path | None = None,
-          stop_after: int | None = None, progress: bool = True) -> TrainResult:
+          stop_after: int | None = None, progress: bool = True, maps: list[Path] | None = None) -> TrainResult:
     """Train (or resume) the policy of `spec` on the `train` split of `data` into `run_dir`.
 
     Args:
@@ -277,6 +281,8 @@ def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cp
         device: "cpu" or "cuda" (or "cuda:N").
         init: a checkpoint (or run folder) whose weights and statistics start a fresh run (`--init`).
         stop_after: stop (with a checkpoint) once this many steps are done: an interruption on purpose.
+        maps: SAFE-GRPO (`objective` safe_grpo): the maps the samples were rendered on (map files, by
+            their map id), whose distance transforms the social reward reads.
 
     Returns:
         TrainResult with the steps done and the last loss.
@@ -300,6 +306,7 @@ def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cp
     model.freeze(spec.freeze)
     model.to(dev)
     streams, probs = _streams(spec, data)
+    grpo = _grpo_setup(spec, data, run_dir, model, init, resume, maps or [], dev) if spec.objective == "safe_grpo" else None
     opt = torch.optim.AdamW(model.parameter_groups(spec.optim.weight_decay), lr=spec.optim.lr, betas=spec.optim.betas)
     start = 0
     if resume:
@@ -334,24 +341,25 @@ def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cp
             pick = int(np.random.default_rng([spec.seed, step]).choice(len(streams), p=probs))
             batch = to_device(streams[pick].next(), dev)
             gen = torch.Generator(device=dev).manual_seed(_step_seed(spec.seed, step))
-            with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
-                out = model.loss(batch, gen, spec.arrived_weight)
-            loss = out["loss"]
-            if not torch.isfinite(loss):
-                keys = batch["key"][:8]
-                raise TrainingError(run_dir, "loss", f"{float(loss.detach())} at step {step} (batch of {streams[pick].name}: "
-                                    f"{', '.join(keys)}{' ...' if len(batch['key']) > 8 else ''})",
-                                    "the last good checkpoint is kept; lower optim.lr or check these samples")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), spec.optim.grad_clip))
-            opt.step()
-            last_loss = float(loss.detach())
+            figures: dict[str, float] = {}
+            if grpo is None:
+                with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
+                    out = model.loss(batch, gen, spec.arrived_weight)
+                grad_norm = _update(model, opt, out["loss"], spec, run_dir, step, streams[pick].name, batch)
+            else:  # rollouts and advantages once, then `inner_steps` clipped updates on them
+                with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
+                    rl = GRPOStep(model, grpo[0], batch, spec.grpo, grpo[1], gen)
+                    out, grad_norm = {"loss": torch.zeros(())}, 0.0  # a batch without a map sample: no update
+                    for _ in range(spec.grpo.inner_steps if rl.contexts else 0):
+                        out = rl.loss()
+                        grad_norm = _update(model, opt, out["loss"], spec, run_dir, step, streams[pick].name, batch)
+                figures = rl.figures()
+            last_loss = float(out["loss"].detach())
             samples += len(batch["key"])
             rate = samples / max(time.perf_counter() - t0, 1e-9)
-            row = {"step": step + 1, "loss": round(last_loss, 6), "main": round(float(out["main"].detach()), 6),
-                   "arrived": round(float(out["arrived"].detach()), 6), "lr": lr, "grad_norm": round(grad_norm, 4),
-                   "stream": streams[pick].name, "samples_per_s": round(rate, 1)}
+            row = {"step": step + 1, "loss": round(last_loss, 6),
+                   **{k: round(float(v.detach()), 6) for k, v in out.items() if k != "loss"}, **figures,
+                   "lr": lr, "grad_norm": round(grad_norm, 4), "stream": streams[pick].name, "samples_per_s": round(rate, 1)}
             metrics.write(json.dumps(row) + "\n")
             bar.update(1)
             bar.set_postfix(loss=f"{last_loss:.3f}")
@@ -367,6 +375,74 @@ def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cp
 
     training_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
     return TrainResult(run_dir, done, last_loss, count_parameters(model), rate, start)
+
+
+def _update(model: Policy, opt: torch.optim.Optimizer, loss: torch.Tensor, spec: TrainSpec, run_dir: Path, step: int,
+            stream: str, batch: dict[str, Any]) -> float:
+    """One optimiser step on `loss` (gradients clipped); a NaN or infinite loss stops the run. Returns the
+    gradient norm before clipping."""
+    if not torch.isfinite(loss):
+        keys = batch["key"][:8]
+        raise TrainingError(run_dir, "loss", f"{float(loss.detach())} at step {step} (batch of {stream}: "
+                            f"{', '.join(keys)}{' ...' if len(batch['key']) > 8 else ''})",
+                            "the last good checkpoint is kept; lower optim.lr or check these samples")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), spec.optim.grad_clip))
+    opt.step()
+    return grad_norm
+
+
+def _grpo_setup(spec: TrainSpec, data: list[Path], run_dir: Path, model: Policy, init: Path | None, resume: bool,
+                maps: list[Path], dev: torch.device) -> tuple[torch.nn.Module, MapIndex]:
+    """SAFE-GRPO's reference action expert (frozen; saved in the run so a resume keeps the same one) and
+    its maps; `TrainingError` when the run cannot be SAFE-GRPO (no flow policy, nothing to start from, no
+    sample with a map, a map missing)."""
+    import copy
+
+    from ..sim.maps import load_map
+
+    if spec.model.kind != "flow":
+        raise TrainingError(None, "model.kind", "SAFE-GRPO explores through the flow's SDE: it needs model.kind=flow")
+    if init is None and not resume:
+        raise TrainingError(None, "--init", "SAFE-GRPO refines a trained policy, it does not train one from scratch",
+                            "pass --init RUN (a pretrain or finetune run of the same model)")
+    ids = _map_ids(data, spec)
+    if not ids:
+        raise TrainingError(None, "map_id", f"no training sample of the weighted families in {', '.join(map(str, data))} "
+                            "carries a map (SAFE-GRPO's rewards need one)",
+                            "train on sim samples rendered with socnav render (their map_id column)")
+    if not maps:
+        raise TrainingError(None, "--maps", f"the samples were rendered on map(s) {', '.join(sorted(ids))}: pass them",
+                            "--maps PATH (the map each was planned and rendered on)")
+    index = MapIndex([load_map(Path(p)) for p in maps])
+    missing = sorted(ids - set(index.maps))
+    if missing:
+        raise TrainingError(None, "--maps", f"no map given for map id(s) {', '.join(missing)} (given: "
+                            f"{', '.join(sorted(index.maps))})", "pass every map the samples were rendered on")
+    reference = copy.deepcopy(model.action)
+    path = run_dir / REFERENCE
+    if resume and path.is_file():
+        reference.load_state_dict(load_file(str(path)))
+    else:
+        save_file({k: v.detach().contiguous().cpu() for k, v in reference.state_dict().items()}, str(path))
+    reference.to(dev).eval()
+    for p in reference.parameters():
+        p.requires_grad_(False)
+    return reference, index
+
+
+def _map_ids(data: list[Path], spec: TrainSpec) -> set[str]:
+    """Map ids of the train samples of the families the run draws from."""
+    ids: set[str] = set()
+    for root in data:
+        for f in read_manifest(root)["files"]:
+            if f["split"] == "train" and getattr(spec.families, f["family"], 0.0) > 0:
+                try:
+                    ids |= {i for i in read_columns(root / f["path"], ["map_id"])["map_id"] if i}
+                except (KeyError, SocnavError, ValueError):
+                    continue  # a shard written before the map columns: no map
+    return ids
 
 
 def _truncate_metrics(path: Path, step: int) -> None:
