@@ -26,6 +26,7 @@ import math
 import shutil
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -91,6 +92,7 @@ class TrainSpec:
     checkpoint_every: PositiveInt = 100
     keep_checkpoints: PositiveInt = 2
     num_workers: NonNegativeInt = 0  # loader processes per stream (0: in the training process)
+    prefetch: bool = True  # num_workers 0: a thread reads the next batch while the model steps
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     seed: Seed = 0
     objective: Literal["imitation", "safe_grpo"] = "imitation"  # safe_grpo: RL on sim samples with maps (--maps)
@@ -123,26 +125,49 @@ class _Stream:
         # dataset's shared state, so an epoch does not pay for starting processes again.
         self._loader = DataLoader(self.ds, batch_size=None, num_workers=self.workers,
                                   persistent_workers=self.workers > 0)
+        # In-process loading: one thread reads (and decodes: simplejpeg and numpy release the GIL) the
+        # next batch while the model steps. The position saved is that of the batches handed out (`seen`),
+        # so a batch read ahead is simply read again after a resume.
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="prefetch") if spec.prefetch and not self.workers else None
+        self._ahead: Future | None = None
+
+    def _read(self) -> dict[str, Any] | None:
+        """The next batch of the current pass, or None at its end."""
+        assert self._it is not None
+        return next(self._it, None)
 
     def next(self) -> dict[str, Any]:
         while True:
             if self._it is None:
                 self.ds.set_epoch(self.epoch)
                 self._it = iter(self._loader)
-            try:
-                batch = next(self._it)
-            except StopIteration:
+            ahead, self._ahead = self._ahead, None
+            batch = ahead.result() if ahead is not None else self._read()
+            if batch is None:
                 self._it, self.epoch, self.seen = None, self.epoch + 1, 0
                 continue
             self.seen += len(batch["key"])
+            if self._pool is not None:
+                self._ahead = self._pool.submit(self._read)
             return batch
+
+    def _drop_ahead(self) -> None:
+        if self._ahead is not None:
+            self._ahead.result()  # let the read finish before the iterator goes away
+            self._ahead = None
 
     def state(self) -> dict[str, Any]:
         return self.ds.state_dict(self.seen, num_workers=self.workers)
 
     def load(self, state: dict[str, Any]) -> None:
+        self._drop_ahead()
         self.ds.load_state_dict(state)
         self.epoch, self.seen, self._it = int(state["epoch"]), 0, None
+
+    def close(self) -> None:
+        self._drop_ahead()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
 
 
 def _streams(spec: TrainSpec, data: list[Path]) -> tuple[list[_Stream], np.ndarray]:
@@ -369,6 +394,8 @@ def train(spec: TrainSpec, data: list[Path], run_dir: Path, *, device: str = "cp
     finally:
         metrics.close()
         bar.close()
+        for s in streams:
+            s.close()
     rate = samples / max(time.perf_counter() - t0, 1e-9)  # before the curves are drawn: the loop's own rate
     done = max(end, start)
     from ..plots import training_curves
