@@ -98,10 +98,11 @@ train: setup  ## stage train: TRAIN_DATA shards -> RUN (TRAIN_PRESET tiny|small|
 evaluate: setup  ## stage evaluate: RUN on the test split of TRAIN_DATA -> EVAL_OUT (metrics.json, table.md, predictions.parquet)
 	$(BIN)/socnav evaluate $(RUN) $(TRAIN_DATA) --out $(EVAL_OUT)
 
-bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM), train, render
+bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM), train, render, SAFE-GRPO
 	$(BIN)/python bench/shards.py; s=$$?; $(BIN)/python bench/validate.py || s=1; $(BIN)/python bench/convert_logs.py || s=1; \
 	$(BIN)/python bench/grid_astar.py || s=1; $(BIN)/python bench/plan.py || s=1; $(BIN)/python bench/video.py || s=1; \
-	$(BIN)/python bench/train.py || s=1; $(BIN)/python bench/render.py || s=1; exit $$s
+	$(BIN)/python bench/train.py || s=1; $(BIN)/python bench/render.py || s=1; \
+	$(BIN)/python bench/grpo.py || s=1; exit $$s
 
 lint: setup  ## ruff
 	$(BIN)/ruff check socnav_data pipelines cli tests bench

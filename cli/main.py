@@ -214,7 +214,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from pipelines import evaluate
 
     res = evaluate.run(Path(args.run), [Path(p) for p in args.data], Path(args.out), split=args.split, device=args.device,
-                       overwrite=args.overwrite, progress=not args.quiet)
+                       overwrite=args.overwrite, progress=not args.quiet, maps=[Path(p) for p in args.maps])
     print(res.summary)
     return 0
 
@@ -459,6 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("data", nargs="+", help="sample datasets")
     p.add_argument("--out", required=True, help="evaluation folder")
     p.add_argument("--split", choices=["train", "val", "test"], default="test", help="split to evaluate (default test)")
+    p.add_argument("--maps", nargs="+", default=[], metavar="MAP",
+                   help="the maps sim samples were rendered on: adds SAFE-GRPO's rewards, clearance and the share of "
+                   "predicted waypoints on traversable cells (metrics.json: social)")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda")
     p.add_argument("--overwrite", action="store_true", help="replace an evaluation of another run or data")
     _common(p, workers=False)

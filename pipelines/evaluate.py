@@ -34,7 +34,9 @@ from socnav_data.manifest import (
     write_json_atomic,
     write_manifest,
 )
+from socnav_data.sim.maps import load_map
 from socnav_data.training.dataset import ShardDataset
+from socnav_data.training.grpo import MapIndex, social_metrics
 from socnav_data.training.metrics import constant_velocity, evaluate_predictions, markdown_table, straight_to_goal
 from socnav_data.training.model import Policy
 from socnav_data.training.train import (
@@ -68,7 +70,7 @@ def predict(model: Policy, spec: TrainSpec, data: list[Path], split: str, device
     """Predictions and the columns the metrics need, for every sample of `split` in file order."""
     cols: dict[str, list[Any]] = {k: [] for k in ("key", "pred", "arrived", "future_xy_m", "future_mask", "goal_xy_m",
                                                   "goal_arrived", "history_xy_m", "history_mask", "history_stamp_ns",
-                                                  "future_stamp_ns", "tags")}
+                                                  "future_stamp_ns", "tags", "map_id", "map_pose")}
     dev = torch.device(device)
     n = 0
     for root in data:
@@ -81,6 +83,8 @@ def predict(model: Policy, spec: TrainSpec, data: list[Path], split: str, device
             xy, p_arrived = model.predict(to_device(batch, dev), gen)
             cols["key"] += batch["key"]
             cols["tags"] += [tags[k] for k in batch["key"]]
+            cols["map_id"] += batch["map_id"]
+            cols["map_pose"].append(batch["map_pose"].numpy())
             cols["pred"].append(xy.cpu().numpy())
             cols["arrived"].append(p_arrived.cpu().numpy())
             for name in ("future_xy_m", "future_mask", "goal_xy_m", "goal_arrived", "history_xy_m", "history_mask",
@@ -90,7 +94,7 @@ def predict(model: Policy, spec: TrainSpec, data: list[Path], split: str, device
     if not n:
         raise TrainingError(None, "--split", f"no {split} samples in {', '.join(map(str, data))}",
                             "evaluate another split, or build the dataset with that split's share above 0")
-    return {k: (v if k in ("key", "tags") else np.concatenate(v)) for k, v in cols.items()}
+    return {k: (v if k in ("key", "tags", "map_id") else np.concatenate(v)) for k, v in cols.items()}
 
 
 def _tags(root: Path, split: str) -> dict[str, list[str]]:
@@ -126,13 +130,17 @@ def _round(obj: Any) -> Any:
 
 
 def run(run_dir: Path, data: list[Path], out_dir: Path, *, split: str = "test", device: str = "cpu",
-        overwrite: bool = False, progress: bool = True) -> StageResult:
-    """Evaluate the last checkpoint of `run_dir` on `split` of `data` into `out_dir` (locked)."""
+        overwrite: bool = False, progress: bool = True, maps: list[Path] | None = None) -> StageResult:
+    """Evaluate the last checkpoint of `run_dir` on `split` of `data` into `out_dir` (locked). With `maps`
+    (the maps sim samples were rendered on), `metrics.json` also holds `social`: SAFE-GRPO's rewards, the
+    clearance of the predicted waypoints and their share on traversable cells, for samples with a map."""
     run_dir, out_dir, data = Path(run_dir), Path(out_dir), [Path(p) for p in data]
-    with guarded_output(out_dir, [run_dir, *data]):
+    maps = [Path(p) for p in maps or []]
+    with guarded_output(out_dir, [run_dir, *data, *maps]):
         model, spec, ckpt = load_policy(run_dir, device)
         inputs = [{"id": f"checkpoint:{ckpt.name}", "sha256": sha256_file(ckpt / "model.safetensors")}]
         inputs += [{"id": f"data:{i}:{p.name}", "sha256": sha256_file(p / MANIFEST_NAME)} for i, p in enumerate(data)]
+        inputs += [{"id": f"map:{i}:{p.name}", "sha256": sha256_file(p)} for i, p in enumerate(maps)]
         digest = inputs_digest(inputs)
         config = {"split": split, "run": run_dir.name}
         chash = sha256_text(json.dumps(config, sort_keys=True))
@@ -140,7 +148,12 @@ def run(run_dir: Path, data: list[Path], out_dir: Path, *, split: str = "test", 
         if done is not None:
             return StageResult(STAGE, out_dir, True, done["counts"], _summary(done["stats"]["metrics"], True, out_dir), done)
         cols = predict(model, spec, data, split, device, progress)
-        metrics = _round(score(cols))
+        metrics = score(cols)
+        if maps:
+            index = MapIndex([load_map(p) for p in maps])
+            metrics["social"] = social_metrics(cols["pred"].astype(np.float64), cols["future_xy_m"].astype(np.float64),
+                                               cols["map_id"], cols["map_pose"], index)
+        metrics = _round(metrics)
         staging = partial_dir(out_dir)
         staging.mkdir(parents=True, exist_ok=True)
         cats = categories_of(cols["tags"], cols["future_xy_m"], cols["future_mask"], cols["goal_xy_m"])
@@ -163,7 +176,7 @@ def run(run_dir: Path, data: list[Path], out_dir: Path, *, split: str = "test", 
                     "stats": {"metrics": {"maoe_all": metrics["maoe_deg"]["all"], "maoe_mean": metrics["maoe_deg"]["mean"],
                                           "cv_all": metrics["baselines"]["constant_velocity"]["maoe_deg"]["all"],
                                           "sg_all": metrics["baselines"]["straight_to_goal"]["maoe_deg"]["all"],
-                                          "scored": metrics["samples"]}}}
+                                          "scored": metrics["samples"], "social": metrics.get("social")}}}
         write_manifest(staging, manifest)
         commit_output(staging, out_dir)
     summary = _summary(manifest["stats"]["metrics"], False, out_dir)
@@ -176,5 +189,9 @@ def _summary(m: dict[str, Any], skipped: bool, out_dir: Path) -> str:
         return "–" if v is None else f"{v:.1f}"
 
     head = "evaluate (up to date)" if skipped else "evaluate"
+    social = m.get("social")
+    extra = (f"; social ({social['samples']} with a map): reward={social['reward_total']:.3f} (expert "
+             f"{social['reward_total_expert']:.3f}) clearance={social['clearance_m']:.2f} m (expert "
+             f"{social['clearance_expert_m']:.2f}) on traversable={100 * social['on_traversable']:.1f}%") if social else ""
     return (f"{head}: scored={m['scored']} MAOE all={f(m['maoe_all'])} mean={f(m['maoe_mean'])} deg "
-            f"(constant velocity {f(m['cv_all'])}, straight to goal {f(m['sg_all'])}) -> {out_dir / 'table.md'}")
+            f"(constant velocity {f(m['cv_all'])}, straight to goal {f(m['sg_all'])}){extra} -> {out_dir / 'table.md'}")

@@ -93,3 +93,11 @@ def test_render_benchmark_runs():
     for line in ("scene: synthetic city", "RESULT render+jpeg/cast ratio", "render + JPEG / cast alone, 224x224",
                  "time to render 1 km at 5 fps"):
         assert line in res.stdout, res.stdout
+
+
+@pytest.mark.slow
+def test_grpo_benchmark_runs():
+    res = subprocess.run([sys.executable, "bench/grpo.py", "--quick"], capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert res.returncode == 0, res.stderr
+    for line in ("rendered Episodes", "reward total", "waypoints on traversable cells", "RESULT safe_grpo/imitation"):
+        assert line in res.stdout, res.stdout

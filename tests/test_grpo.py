@@ -107,7 +107,8 @@ def test_samples_without_a_map_are_left_out_and_a_missing_map_is_an_error():
 def test_the_first_update_is_on_policy_and_the_kl_starts_at_zero():
     policy = _policy()
     reference = copy.deepcopy(policy.action)
-    step = GRPOStep(policy, reference, _batch(), GRPOSpec(group_size=4), MapIndex([_corridor()]), torch.Generator().manual_seed(1))
+    gen = torch.Generator().manual_seed(1)
+    step = GRPOStep(policy, reference, _batch(), GRPOSpec(group_size=4), MapIndex([_corridor()]), gen)
     out = step.loss()
     assert float(out["kl"].detach()) == pytest.approx(0.0, abs=1e-10)  # the policy is its reference
     assert float(out["clip_frac"]) == 0.0
@@ -220,3 +221,18 @@ def test_safe_grpo_refuses_to_start_without_what_it_needs(sim_data, tmp_path):
     other, _ = write_city(tmp_path / "other", "elsewhere")
     with pytest.raises(TrainingError, match="no map given for map id"):
         train_stage.run(_grpo_cfg(2), data, tmp_path / "c", init=root / "il", maps=[other], progress=False)
+
+
+def test_evaluate_with_maps_reports_the_social_view_of_the_predictions(sim_data, tmp_path):
+    import json
+
+    from pipelines import evaluate
+
+    yml, root = sim_data
+    res = evaluate.run(root / "il", [root / "samples"], tmp_path / "eval", split="train", maps=[yml], progress=False)
+    social = json.loads((tmp_path / "eval" / "metrics.json").read_text())["social"]
+    assert social["samples"] == res.counts["total"]  # every sample of this dataset was rendered from the map
+    assert 0.0 <= social["on_traversable"] <= 1.0 and social["clearance_m"] >= 0.0
+    # The expert scored against itself: social 1 (equal clearance), expert 1, efficiency 1, smooth <= 1.
+    assert 2.5 <= social["reward_total_expert"] <= 3.0
+    assert "social (" in res.summary and "on traversable=" in res.summary

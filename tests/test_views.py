@@ -86,8 +86,8 @@ def test_people_stand_inside_the_boundary_off_the_path_and_apart():
     people = place_people(path, m, spec, np.random.default_rng(0))
     assert len(people) == round(6.0 * 56.0 / 100.0)
     xy = np.array([[p.x_m, p.y_m] for p in people])
-    clear = m.clearance_at(xy)
-    assert np.all(clear >= spec.boundary_min_m - 1e-9) and np.all(clear <= spec.boundary_max_m + 1e-9)
+    inside = m.clearance_at(xy) - m.resolution_m / 2  # to the boundary, not to the blocked cell's centre
+    assert np.all(inside >= spec.boundary_min_m - 1e-9) and np.all(inside <= spec.boundary_max_m + 1e-9)
     to_path = np.hypot(*(xy[:, None, :] - path[None]).transpose(2, 0, 1)).min(axis=1)
     assert np.all(to_path >= spec.min_path_distance_m) and np.all(to_path <= spec.max_path_distance_m)
     d = np.hypot(*(xy[:, None] - xy[None]).transpose(2, 0, 1)) + np.eye(len(xy)) * 99
@@ -95,6 +95,16 @@ def test_people_stand_inside_the_boundary_off_the_path_and_apart():
     assert [p.instance for p in people] == list(range(1, len(people) + 1))
     again = place_people(path, m, spec, np.random.default_rng(0))
     assert again == people  # seeded
+
+
+def test_coarse_maps_still_get_people_one_cell_from_the_wall():
+    free = np.zeros((10, 60), bool)
+    free[2:8, :] = True  # 2 m cells: a 12 m street, no cell centre lies 0.5-1 m from a wall's centre
+    m = OccupancyMap("coarse", free, 2.0)
+    path = np.stack([np.linspace(10.0, 110.0, 500), np.full(500, 10.0)], axis=1)
+    people = place_people(path, m, PeopleSpec(people_per_100m=4.0, max_path_distance_m=8.0), np.random.default_rng(0))
+    assert len(people) == 4
+    assert np.allclose(m.clearance_at(np.array([[p.x_m, p.y_m] for p in people])), 2.0)  # the first row off the wall
 
 
 def test_no_people_when_asked_for_none_or_above_the_benchmark_cap():

@@ -15,7 +15,8 @@ as the paper's appendix A.1.2 builds it), interpolated along arc length on the u
 
 Pedestrians (the paper's benchmark places people 0.5-1 m inside the traversable boundary, at most 6 per
 100 m of path): each trajectory gets `round(people_per_100m * length / 100)` people on map cells whose
-clearance lies in [boundary_min_m, boundary_max_m], between `min_path_distance_m` (nobody stands on the
+distance inside the traversable boundary (clearance less half a cell) lies in [boundary_min_m,
+boundary_max_m], between `min_path_distance_m` (nobody stands on the
 path: the camera would walk through them) and `max_path_distance_m` from the path, at least
 `min_separation_m` apart, drawn uniformly by a seeded generator.
 
@@ -159,8 +160,10 @@ def place_people(xy_m: np.ndarray, occupancy: OccupancyMap, spec: PeopleSpec, rn
     h, w = m.shape
     r0, r1 = int(max(0, np.floor(rc[:, 0].min()))), int(min(h, np.ceil(rc[:, 0].max()) + 1))
     c0, c1 = int(max(0, np.floor(rc[:, 1].min()))), int(min(w, np.ceil(rc[:, 1].max()) + 1))
-    clear = m.clearance_m[r0:r1, c0:c1]
-    ok = m.traversable[r0:r1, c0:c1] & (clear >= spec.boundary_min_m) & (clear <= spec.boundary_max_m)
+    # clearance_m runs from cell centre to the nearest blocked cell's centre; the boundary (that cell's edge)
+    # is half a cell nearer. On coarse maps (MovingAI streets at 2 m a cell) this is what lets any cell qualify.
+    inside = m.clearance_m[r0:r1, c0:c1] - m.resolution_m / 2
+    ok = m.traversable[r0:r1, c0:c1] & (inside >= spec.boundary_min_m - 1e-9) & (inside <= spec.boundary_max_m + 1e-9)
     cells = np.argwhere(ok) + np.array([r0, c0])
     if cells.size == 0:
         return []

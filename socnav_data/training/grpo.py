@@ -34,7 +34,7 @@ from ..config import NonNegativeFloat, PositiveFloat, PositiveInt
 from ..errors import SocnavError
 from ..sim.maps import OccupancyMap
 from .model import N_FUTURE, Policy
-from .rewards import RewardSpec, total
+from .rewards import RewardSpec, to_map, total
 
 
 class GRPOError(SocnavError):
@@ -201,3 +201,40 @@ class GRPOStep:
         if not self.contexts:
             return {"contexts": 0}
         return {**{f"reward_{k}": round(float(np.mean(v)), 6) for k, v in self.rewards.items()}, "contexts": self.contexts}
+
+
+def social_metrics(pred_m: np.ndarray, true_m: np.ndarray, map_ids: list[str], poses: np.ndarray, maps: MapIndex,
+                   spec: RewardSpec | None = None) -> dict[str, Any] | None:
+    """SAFE-GRPO's view of predictions, on the samples that carry a map: mean rewards (each term and the
+    total, the expert scoring itself as the reference), the mean clearance of predicted and expert
+    waypoints (metres, from the map's distance transform) and the share of predicted waypoints on
+    traversable cells (a per-waypoint Distance Compliance Rate). `pred_m`, `true_m`: [N, 5, 2] robot frame;
+    `poses` [N, 3] map-frame anchors. None when no sample has a map."""
+    spec = spec or RewardSpec()
+    rows = [i for i, m in enumerate(map_ids) if m]
+    if not rows:
+        return None
+    sums: dict[str, float] = {}
+    clear_pred, clear_true, on = [], [], []
+    for map_id in sorted({map_ids[i] for i in rows}):
+        idx = np.array([i for i in rows if map_ids[i] == map_id])
+        m = maps.maps.get(map_id)
+        if m is None:
+            raise GRPOError(None, "map_id", f"samples on map '{map_id}', which is not among the maps given "
+                            f"({', '.join(sorted(maps.maps)) or 'none'})", "pass the map with --maps PATH")
+        r = total(pred_m[idx], true_m[idx], poses[idx], m.clearance_at, spec)
+        ref = total(true_m[idx], true_m[idx], poses[idx], m.clearance_at, spec)
+        for name, v in r.items():
+            sums[name] = sums.get(name, 0.0) + float(v.sum())
+        sums["expert_total"] = sums.get("expert_total", 0.0) + float(ref["total"].sum())
+        pw, tw = to_map(pred_m[idx], poses[idx]).reshape(-1, 2), to_map(true_m[idx], poses[idx]).reshape(-1, 2)
+        clear_pred.append(m.clearance_at(pw))
+        clear_true.append(m.clearance_at(tw))
+        on.append(m.traversable_at(pw))
+    n = len(rows)
+    out = {f"reward_{k}": v / n for k, v in sums.items() if k != "expert_total"}
+    out.update({"reward_total_expert": sums["expert_total"] / n, "samples": n,
+                "clearance_m": float(np.concatenate(clear_pred).mean()),
+                "clearance_expert_m": float(np.concatenate(clear_true).mean()),
+                "on_traversable": float(np.concatenate(on).mean())})
+    return out
