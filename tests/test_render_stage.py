@@ -202,3 +202,24 @@ def test_shards_written_before_the_map_columns_still_validate(rendered, tmp_path
     (out / "_manifest.json").write_text(json.dumps(manifest))
     report = validate(out, images="none", progress=False)
     assert report.ok, report.problems[:3]
+
+
+def test_the_real_willow_garage_map_renders_into_valid_episodes_samples_and_labels(tmp_path):
+    """A map nobody on this project drew (ROS map_server, the Willow Garage building at 0.1 m)."""
+    from pipelines import label_traversability
+    from socnav_data.validate import validate
+
+    from .conftest import CORPUS
+
+    willow = CORPUS / "maps" / "willow-2010-02-18-0.10.yaml"
+    if not willow.is_file():
+        pytest.skip(f"corpus map missing: {willow}")
+    plan = tmp_path / "plan"
+    plan_trajectories.run(replace(plan_trajectories.PRESETS["small"], trajectories=2, recoveries=1), willow, None, plan)
+    res = render_views.run(replace(FAST, max_trajectories=1), plan, willow, tmp_path / "eps", progress=False)
+    assert res.counts["total"] >= 1 and res.manifest["stats"]["frames"] > 20 and not res.manifest["skipped"]
+    built = build_samples.run(build_samples.PRESETS["small"], [tmp_path / "eps"], tmp_path / "samples", progress=False)
+    assert built.counts["total"] > 10 and validate(tmp_path / "samples", progress=False).ok
+    labels = label_traversability.run(label_traversability.PRESETS["small"], [tmp_path / "eps"], tmp_path / "labels",
+                                      progress=False)
+    assert labels.manifest["stats"]["mask_iou_mean"] > 0.9 and validate(tmp_path / "labels", progress=False).ok
