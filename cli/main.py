@@ -126,6 +126,8 @@ def cmd_extract_frames(args: argparse.Namespace) -> int:
     cfg = apply_overrides(_preset(extract_frames.PRESETS, args.preset), args.set)
     if args.fps is not None:
         cfg = dataclasses.replace(cfg, fps=args.fps)
+    if args.sequence_fps is not None:
+        cfg = dataclasses.replace(cfg, sequence_fps=args.sequence_fps)
     if args.show_config:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
@@ -148,6 +150,12 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise ConfigError(None, "--intrinsics", f"'{args.intrinsics}' is not fx,fy,cx,cy") from exc
         cfg = dataclasses.replace(cfg, sfm=dataclasses.replace(cfg.sfm, camera=(fx, fy, cx, cy)))
+    if args.intrinsics_at:
+        cfg = dataclasses.replace(cfg, intrinsics_at=args.intrinsics_at)
+    if args.fov_deg is not None:
+        cfg = dataclasses.replace(cfg, fov_deg=args.fov_deg)
+    if args.mover:
+        cfg = reconstruct_sfm.with_mover(cfg, args.mover)
     if args.show_config:
         print(json.dumps(dataclasses.asdict(cfg), indent=1))
         return 0
@@ -316,9 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Decode each video (at most max_width wide), sample frames at --fps by presentation "
                        "time (never renumbered), drop blurred and near-duplicate frames and split at scene cuts (each "
                        "counted), cut segments into ~60 s chunks with ~9 s overlap. Writes frames/*.jpg + video.json per video.")
-    p.add_argument("videos", nargs="+", help="video files (mp4, mkv, webm, avi, mov) or folders of them")
+    p.add_argument("videos", nargs="+", help="video files (mp4, mkv, webm, avi, mov), image-sequence folders (png, jpg "
+                   "named by frame number or time in seconds), or folders of them")
     p.add_argument("--out", required=True, help="folder to write")
     p.add_argument("--fps", type=float, help="frames per second to sample (default 3)")
+    p.add_argument("--sequence-fps", type=float, metavar="HZ", help="image sequences named by frame number (000000.png): "
+                   "the rate they were taken at (names that are times in seconds keep their own clock)")
     p.add_argument("--preset", default="default", help="default (3 fps), dense (5 fps), sparse (2 fps)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field, e.g. max_width=480, chunk_s=45, blur_ratio=0.3")
@@ -339,7 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("frames", nargs="+", help="folders written by socnav extract-frames")
     p.add_argument("--out", required=True, help="folder to write")
     p.add_argument("--camera-height-m", type=float, help="camera height above the ground (default 1.5)")
-    p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the extracted frames (default: estimated by COLMAP)")
+    p.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels of the source video or images (default: estimated by "
+                   "COLMAP); rescaled to the extracted frames")
+    p.add_argument("--intrinsics-at", choices=["source", "frames"],
+                   help="what --intrinsics is in pixels of: source (default) or the extracted frames")
+    p.add_argument("--fov-deg", type=float, help="horizontal field of view, for a camera known only by it (phones, "
+                   "action cameras): the focal follows, principal point at the centre")
+    p.add_argument("--mover", help="what carries the camera: walk (default), bike, vehicle (speed ranges and step limits)")
     p.add_argument("--depth", metavar="DIR", help="metric depth maps for some frames: DIR[/<video id or file stem>]/"
                    "<frame stem>.npy|.npz, metres along the optical axis, any resolution")
     p.add_argument("--scale-from", choices=["camera_height", "metric_depth"],

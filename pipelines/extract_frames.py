@@ -13,6 +13,7 @@ reason; the others go on.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import re
@@ -43,19 +44,37 @@ Config = FrameSpec
 PRESETS: dict[str, FrameSpec] = {"default": FrameSpec(), "dense": FrameSpec(fps=5.0), "sparse": FrameSpec(fps=2.0)}
 
 
+def _is_sequence(folder: Path) -> bool:
+    """A folder holding at least two images directly: an image sequence (one input)."""
+    return sum(1 for q in folder.iterdir() if q.is_file() and q.suffix.lower() in vio.IMAGE_SUFFIXES) >= 2
+
+
 def discover(paths: list[Path]) -> tuple[list[Path], list[dict[str, str]]]:
-    """Video files under `paths` (files or folders, searched recursively), and skips for missing ones."""
+    """Inputs under `paths`: video files and image-sequence folders (folders holding 2+ images directly),
+    searched recursively; and skips for missing ones."""
     found, skipped = {}, []
     for p in map(Path, paths):
         if p.is_dir():
-            for q in sorted(p.rglob("*")):
+            for q in [p, *sorted(p.rglob("*"))]:
                 if q.is_file() and q.suffix.lower() in VIDEO_SUFFIXES:
+                    found.setdefault(q.resolve(), q)
+                elif q.is_dir() and _is_sequence(q):
                     found.setdefault(q.resolve(), q)
         elif p.is_file():
             found.setdefault(p.resolve(), p)
         else:
             skipped.append({"item": p.name, "code": "missing_input", "reason": f"{p.name}: does not exist"})
     return sorted(found.values(), key=str), skipped
+
+
+def fingerprint(path: Path) -> str:
+    """sha256 of a video file, or of an image sequence (its image files' names and contents, in order)."""
+    if not path.is_dir():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for f in vio.sequence_files(path):
+        h.update(f.name.encode() + b"\x00" + sha256_file(f).encode() + b"\n")
+    return h.hexdigest()
 
 
 def video_id(path: Path, sha256: str) -> str:
@@ -74,7 +93,15 @@ class _Unit:
 def extract_one(path: Path, sha256: str, spec: FrameSpec, out_dir: Path) -> dict[str, Any]:
     """Extract one video into `out_dir` (written as `.tmp` beside it, renamed when done); its video.json."""
     path, out_dir = Path(path), Path(out_dir)
-    info = vio.probe(path)
+    if path.is_dir():  # an image sequence: the same filters and chunking, times from the file names
+        info, files, times, time_source = vio.probe_sequence(path, spec.sequence_fps)
+        source = {"name": path.name, "sha256": sha256, "bytes": sum(f.stat().st_size for f in files),
+                  "kind": "image_sequence", "images": len(files), "time_source": time_source}
+        decode = vio.sequence_frames(files, times, spec.max_width)
+    else:
+        info = vio.probe(path)
+        source = {"name": path.name, "sha256": sha256, "bytes": path.stat().st_size}
+        decode = vio.frames(path, spec.max_width)
     tmp = out_dir.with_name(f".{out_dir.name}.tmp")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -86,7 +113,7 @@ def extract_one(path: Path, sha256: str, spec: FrameSpec, out_dir: Path) -> dict
         decoded = {"n": 0, "first": None, "last": None, "size": None}
 
         def frames():
-            for i, pts, rgb in vio.frames(path, spec.max_width):
+            for i, pts, rgb in decode:
                 decoded["n"] += 1
                 decoded["first"] = pts if decoded["first"] is None else decoded["first"]
                 decoded["last"] = pts
@@ -122,7 +149,7 @@ def extract_one(path: Path, sha256: str, spec: FrameSpec, out_dir: Path) -> dict
         counts["decoded"] = decoded["n"]
         rec = {
             "schema": SCHEMA, "id": out_dir.name,
-            "source": {"name": path.name, "sha256": sha256, "bytes": path.stat().st_size},
+            "source": source,
             "video": {"width": info.width, "height": info.height, "fps": info.fps, "codec": info.codec,
                       "declared_frames": info.declared_frames, "decoded_frames": decoded["n"],
                       "duration_s": round((decoded["last"] - decoded["first"]) / 1e9 + period, 6), "truncated": bool(truncated),
@@ -158,7 +185,7 @@ def run(cfg: FrameSpec, inputs: list[Path], out_dir: Path, *, overwrite: bool = 
 def _run(cfg: FrameSpec, inputs: list[Path], out_dir: Path, overwrite: bool, workers: int, progress: bool,
          verify: bool) -> StageResult:
     videos, skipped = discover(inputs)
-    hashes = {str(v): sha256_file(v) for v in videos}
+    hashes = {str(v): fingerprint(v) for v in videos}
     inputs_list = [{"id": video_id(v, hashes[str(v)]), "sha256": hashes[str(v)]} for v in videos]
     digest = inputs_digest(inputs_list)
     chash = config_hash(cfg)
@@ -167,7 +194,8 @@ def _run(cfg: FrameSpec, inputs: list[Path], out_dir: Path, overwrite: bool, wor
         return StageResult(STAGE, out_dir, True, done["counts"], _summary(done, True), done)
     if not videos:
         raise SocnavError(None, None, f"no video under {', '.join(map(str, inputs))}",
-                          f"pass video files ({', '.join(VIDEO_SUFFIXES)}) or folders holding them")
+                          f"pass video files ({', '.join(VIDEO_SUFFIXES)}), folders of images (a sequence), or folders "
+                          "holding them")
     staging = partial_dir(out_dir)
     staging.mkdir(parents=True, exist_ok=True)
     todo, infos = [], {}

@@ -34,11 +34,11 @@ from collections import Counter
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from socnav_data.config import NonNegativeFloat, PositiveFloat
+from socnav_data.config import NonNegativeFloat, PositiveFloat, Share
 from socnav_data.engine import run_items
 from socnav_data.episode import Camera, EpisodeMeta, PoseTrack, ScaleCheck, ScaleRecord, TagSpan, write_episode
 from socnav_data.errors import ConfigError, QualityCheckError, ScaleDisagreementError, SocnavError
@@ -58,9 +58,9 @@ PICTURE = "_trajectories.png"
 TYPICAL_WALK_MPS = 1.4
 SCALE_METHODS = ("camera_height", "metric_depth")
 # Rejections another seed or mapper may cure (a mis-registered stretch); too short a model is not one.
-RETRYABLE = {"no_model", "no_ground", "height_spread", "speed_outlier", "collapsed_positions", "scale_window_spread",
-             "scale_disagreement", "implausible_speed", "implausible_focal"}
-QUALITY_CODES = {"height_spread", "speed_outlier", "collapsed_positions", "scale_window_spread", "implausible_focal"}
+QUALITY_CODES = {"height_spread", "height_noise", "speed_outlier", "collapsed_positions", "scale_window_spread",
+                 "implausible_focal"}
+RETRYABLE = {"no_model", "no_ground", "scale_disagreement", "implausible_speed"} | QUALITY_CODES
 log = logging.getLogger(__name__)
 
 
@@ -74,7 +74,15 @@ class Config:
     primary: str = "camera_height"  # or metric_depth (needs depth maps; camera_height where a model has none)
     scale_tolerance: float = 0.10  # cross-checking scale estimates must agree within this share
     retries: tuple[str, ...] = ("seed", "mapper")  # after a failed check: another seed, then the other mapper
-    min_model_s: NonNegativeFloat = 5.0  # sub-models spanning less are dropped (too_short)
+    # Sub-models spanning less than min_model_s, or less than min_model_share of their chunk when the chunk
+    # is shorter than that (a short clip is not a short model), are dropped (too_short).
+    min_model_s: NonNegativeFloat = 5.0
+    min_model_share: Share = 0.8
+    # Given intrinsics (sfm.camera, --intrinsics) are in pixels of the source video ("source": rescaled by the
+    # size extract_frames decoded at) or of the extracted frames ("frames"). fov_deg > 0: a horizontal field of
+    # view instead (principal point at the centre), for cameras known only by it.
+    intrinsics_at: Literal["source", "frames"] = "source"
+    fov_deg: NonNegativeFloat = 0.0
     max_frame_gap_s: PositiveFloat = 1.5  # a longer hole in the frames (not a stop) ends a segment
     camera_height_rel_sd: NonNegativeFloat = 0.10  # how far the height prior may be off (1 sigma), for the uncertainty
     estimated_focal_rel_sd: NonNegativeFloat = 0.08  # COLMAP's self-calibration on short forward clips: 4.5-8.8 % off
@@ -94,6 +102,22 @@ class Config:
 
 
 PRESETS = {"default": Config(), "fast": Config(retries=()), "global": Config(sfm=SfmOptions(mapper="global"))}
+# What carries the camera: the plausible speed range of a model (scale.walking_speed_mps) and the fastest step
+# between two frames before it is a jump (quality.max_step_speed_mps). Walkers 0.5-2.5 m/s; cyclists in cities
+# 2-8 m/s (7-29 km/h); cars in town 2-25 m/s (KITTI's drives reach ~14 m/s).
+MOVERS: dict[str, tuple[tuple[float, float], float]] = {
+    "walk": ((0.5, 2.5), 3.5),
+    "bike": ((1.5, 9.0), 12.0),
+    "vehicle": ((2.0, 25.0), 35.0),
+}
+
+
+def with_mover(cfg: Config, mover: str) -> Config:
+    """`cfg` with the speed checks of what carries the camera (`MOVERS`)."""
+    if mover not in MOVERS:
+        raise ConfigError(None, "--mover", f"unknown mover '{mover}'; known: {', '.join(MOVERS)}")
+    speeds, step = MOVERS[mover]
+    return replace(cfg, scale=replace(cfg.scale, walking_speed_mps=speeds), quality=replace(cfg.quality, max_step_speed_mps=step))
 
 
 def _camera(model: Model, width: int, height: int) -> Camera:
@@ -179,19 +203,50 @@ class _Video:
     t_of: dict[str, int]
     work: Path
     held: str | None = None  # with estimated intrinsics: the piece whose estimate later chunks hold fixed
+    intrinsics: dict[str, Any] = field(default_factory=dict)  # where given intrinsics came from (video_intrinsics)
 
     @property
     def size(self) -> tuple[int, int]:
         return self.rec["video"]["frame_width"], self.rec["video"]["frame_height"]
 
 
-def _evaluate(v: _Video, m: Model, label: str) -> tuple[Piece | None, list[Failure]]:
+def min_span_s(cfg: Config, chunk_s: float) -> float:
+    """The shortest sub-model kept: `min_model_s`, or `min_model_share` of a shorter chunk."""
+    return min(cfg.min_model_s, cfg.min_model_share * chunk_s)
+
+
+def video_intrinsics(cfg: Config, rec: dict[str, Any]) -> tuple[Config, dict[str, Any]]:
+    """The config one video is reconstructed with: given intrinsics brought to the extracted frames'
+    pixels, or made from `fov_deg`; and a record of where they came from (for the scale record)."""
+    vid = rec["video"]
+    fw, fh = vid["frame_width"], vid["frame_height"]
+    if cfg.fov_deg > 0:
+        if not cfg.fov_deg < 180:
+            raise ConfigError(None, "fov_deg", f"{cfg.fov_deg}: a horizontal field of view is below 180 degrees")
+        f = (fw / 2) / math.tan(math.radians(cfg.fov_deg) / 2)
+        cam = (f, f, fw / 2, fh / 2)
+        return replace(cfg, sfm=replace(cfg.sfm, camera=cam, camera_model="PINHOLE")), {
+            "given_as": f"horizontal field of view {cfg.fov_deg:g} deg", "frames_params": [round(c, 4) for c in cam]}
+    if cfg.sfm.camera is None:
+        return cfg, {"given_as": "estimated"}
+    if cfg.intrinsics_at == "frames" or cfg.sfm.camera_model != "PINHOLE":
+        return cfg, {"given_as": "frames pixels", "frames_params": [round(c, 4) for c in cfg.sfm.camera]}
+    sx, sy = fw / vid["width"], fh / vid["height"]
+    fx, fy, cx, cy = cfg.sfm.camera
+    cam = (fx * sx, fy * sy, cx * sx, cy * sy)  # pixel corners at integers (COLMAP): the principal point scales too
+    return replace(cfg, sfm=replace(cfg.sfm, camera=cam)), {
+        "given_as": f"source pixels ({vid['width']}x{vid['height']})", "source_params": list(cfg.sfm.camera),
+        "scale": [round(sx, 6), round(sy, 6)], "frames_params": [round(c, 4) for c in cam]}
+
+
+def _evaluate(v: _Video, m: Model, label: str, chunk_s: float = float("inf")) -> tuple[Piece | None, list[Failure]]:
     """Metric scale, cross-checks and quality checks of one sub-model: a Piece, or why not."""
     cfg = v.cfg
     t_ns = np.array([v.t_of[n] for n in m.names], dtype=np.int64)
     span_s = (t_ns[-1] - t_ns[0]) / 1e9
-    if span_s < cfg.min_model_s:
-        return None, [Failure("too_short", span_s, cfg.min_model_s)]
+    need = min_span_s(cfg, chunk_s)
+    if span_s < need:
+        return None, [Failure("too_short", span_s, round(need, 3))]
     w, h = v.size
     cam = _camera(m, w, h)
     K = _intrinsics_matrix(cam)
@@ -227,21 +282,24 @@ def _evaluate(v: _Video, m: Model, label: str) -> tuple[Piece | None, list[Failu
             failures.append(Failure("scale_disagreement", c.metres_per_unit / mpu, cfg.scale_tolerance))
     if not checks[-1].agrees:
         failures.append(Failure("implausible_speed", speed, hi if speed > hi else lo))
-    failures += check_model(x, y, yaw, t_s, fit.height_spread, window_spread, cfg.quality)
+    failures += check_model(x, y, yaw, t_s, fit.height_drift, window_spread, cfg.quality, fit.height_spread)
     heights = int(np.isfinite(fit.heights).sum())
     fit_sd = fit.height_spread / math.sqrt(max(heights, 1))
     prior_sd = cfg.camera_height_rel_sd if primary == "camera_height" else ds.spread / math.sqrt(max(ds.frames, 1))
     focal_sd = 0.0 if given else cfg.estimated_focal_rel_sd
     info = {
         "label": label, "frames": len(m.names), "reprojection_error_px": round(m.reprojection_error_px, 4),
-        "points": int(len(m.points_xyz)), "height_spread": round(fit.height_spread, 4), "plane_frames": heights,
+        "points": int(len(m.points_xyz)), "height_spread": round(fit.height_drift, 4),
+        "height_noise": round(fit.height_spread, 4), "plane_frames": heights,
         "walking_speed_mps": round(speed, 4), "primary": primary, "metres_per_unit": round(mpu, 6),
         "estimates": {k: round(e, 6) for k, e in estimates.items()},
         "window_scale": {"min": round(float(mpu * window.min() / fit.metres_per_unit), 6), "applied": bool(drifts),
                          "max": round(float(mpu * window.max() / fit.metres_per_unit), 6), "spread": round(window_spread, 4)},
         "uncertainty_rel": round(math.sqrt(fit_sd**2 + prior_sd**2 + focal_sd**2), 4),
         "intrinsics": {"source": "given" if given else "estimated" if v.held is None else f"estimated in {v.held}",
-                       "model": m.camera_model, "params": [round(p, 4) for p in m.intrinsics], "focal_rel_sd": focal_sd},
+                       "model": m.camera_model, "params": [round(p, 4) for p in m.intrinsics], "focal_rel_sd": focal_sd,
+                       **({k: val for k, val in v.intrinsics.items() if k != "given_as"} if given else {}),
+                       "given_as": v.intrinsics.get("given_as", "estimated") if given else "estimated"},
         "checks": [{"method": c.method, "metres_per_unit": c.metres_per_unit, "agrees": c.agrees} for c in checks],
     }
     if ds is not None:
@@ -267,6 +325,8 @@ def _attempts(cfg: Config) -> list[Attempt]:
 def _chunk(v: _Video, ch: dict[str, Any], counts: Counter[str]) -> tuple[list[Piece], dict[str, Any]]:
     """Accepted pieces of one chunk (the best attempt), and the record of every attempt."""
     names = [Path(v.rec["kept"][i]["file"]).name for i in ch["frames"]]
+    pts = [v.rec["kept"][i]["pts_ns"] for i in ch["frames"]]
+    chunk_s = (max(pts) - min(pts)) / 1e9 if pts else 0.0
     tried: list[dict[str, Any]] = []
     best: tuple[int, list[Piece], list[dict[str, Any]]] | None = None
     attempts = _attempts(v.cfg)
@@ -282,7 +342,7 @@ def _chunk(v: _Video, ch: dict[str, Any], counts: Counter[str]) -> tuple[list[Pi
         pieces, rejected = [], []
         for mi, m in enumerate(models):
             label = f"c{ch['chunk']:02d}m{mi}" + ("" if att == attempts[0] else f"@{att.label}")
-            piece, fails = _evaluate(v, m, label)
+            piece, fails = _evaluate(v, m, label, chunk_s)
             if piece is not None:
                 pieces.append(piece)
             else:
@@ -313,8 +373,9 @@ def reconstruct_video(folder: Path, cfg: Config, out_dir: Path, depth_dir: Path 
     tmp.mkdir(parents=True)
     try:
         counts: Counter[str] = Counter()
+        cfg, intrinsics = video_intrinsics(cfg, rec)
         v = _Video(rec, folder, cfg, get_backend(cfg.backend, cfg.sfm), DepthMaps(depth_files(depth_dir, rec)),
-                   {Path(k["file"]).name: k["pts_ns"] for k in rec["kept"]}, tmp / "_sfm")
+                   {Path(k["file"]).name: k["pts_ns"] for k in rec["kept"]}, tmp / "_sfm", intrinsics=intrinsics)
         pieces, chunk_log = [], []
         order = list(rec["chunks"])
         if cfg.sfm.camera is None:
@@ -348,7 +409,8 @@ def reconstruct_video(folder: Path, cfg: Config, out_dir: Path, depth_dir: Path 
         episodes = []
         for seg in segments:
             for part in _split_at_gaps(seg, rec, cfg):
-                if (part[1][-1] - part[1][0]) / 1e9 < cfg.min_model_s:
+                clip_s = (max(k["pts_ns"] for k in rec["kept"]) - min(k["pts_ns"] for k in rec["kept"])) / 1e9
+                if (part[1][-1] - part[1][0]) / 1e9 < min_span_s(cfg, clip_s):
                     counts["segment_too_short"] += 1
                     continue
                 episodes.append(_write(rec, folder, seg, part, len(episodes), cfg, tmp))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 import cv2
@@ -82,6 +83,81 @@ def frames(path: Path, max_width: int = 0) -> Iterator[tuple[int, int, np.ndarra
             i += 1
     finally:
         cap.release()
+
+
+# -- image sequences: a folder of frames instead of a container ----------------------------------------
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+def sequence_files(folder: Path) -> list[Path]:
+    """The image files directly in `folder` (an image sequence), sorted by their numeric names."""
+    files = [p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    return sorted(files, key=lambda p: (_number(p.stem) if _number(p.stem) is not None else Decimal("Infinity"), p.name))
+
+
+def _number(stem: str) -> Decimal | None:
+    try:
+        value = Decimal(stem)
+    except InvalidOperation:
+        return None
+    return value if value.is_finite() and value >= 0 else None
+
+
+def sequence_times_ns(files: list[Path], fps: float) -> tuple[np.ndarray, str]:
+    """Each frame's time (ns) from its file name, and where it came from:
+    - "file_name_seconds": names are times in seconds (a decimal point, or a value above 1e6: TUM's
+      1341847980.722988.png) - the camera's own clock, kept exactly (decimal parsing, no float rounding);
+    - "index_at_fps": names are frame numbers (KITTI's 000000.png): number / `fps` (which must be given).
+    Raises `VideoError` for a name that is not a number, repeated times, or numbered frames without `fps`."""
+    numbers = [_number(p.stem) for p in files]
+    bad = [p.name for p, n in zip(files, numbers, strict=True) if n is None]
+    if bad:
+        raise VideoError(files[0].parent, bad[0], "image names must be numbers (frame numbers or times in seconds) "
+                         f"to order and time the sequence; {len(bad)} are not", "rename the files, e.g. 000000.png ...")
+    is_time = any("." in p.stem for p in files) or max(numbers) > 1_000_000
+    if is_time:
+        t = np.array([int(n * 1_000_000_000) for n in numbers], dtype=np.int64)
+        source = "file_name_seconds"
+    else:
+        if not fps > 0:
+            raise VideoError(files[0].parent, "sequence_fps", f"{len(files)} numbered frames ({files[0].name} ...) carry no "
+                             "time", "give the rate they were taken at: socnav extract-frames DIR --sequence-fps HZ")
+        t = np.array([round(float(n) * 1e9 / fps) for n in numbers], dtype=np.int64)
+        source = "index_at_fps"
+    if np.any(np.diff(t) <= 0):
+        k = int(np.argmax(np.diff(t) <= 0))
+        raise VideoError(files[k + 1], None, f"time {t[k + 1]} ns not after {files[k].name}'s {t[k]} ns",
+                         "each frame needs its own time")
+    return t, source
+
+
+def probe_sequence(folder: Path, fps: float) -> tuple[VideoInfo, list[Path], np.ndarray, str]:
+    """(info as for a video, the files, their times ns, the time source) of an image-sequence folder.
+    The size is the first image's; the rate is the median of the file times'."""
+    files = sequence_files(folder)
+    if len(files) < 2:
+        raise VideoError(folder, None, f"{len(files)} image(s): an image sequence needs at least 2",
+                         f"a folder of {', '.join(IMAGE_SUFFIXES)} files named by frame number or time")
+    t, source = sequence_times_ns(files, fps)
+    first = cv2.imread(str(files[0]), cv2.IMREAD_COLOR)
+    if first is None:
+        raise VideoError(files[0], None, "OpenCV cannot read this image")
+    rate = float(1e9 / np.median(np.diff(t)))
+    return VideoInfo(first.shape[1], first.shape[0], round(rate, 6), len(files), f"images:{files[0].suffix.lower()[1:]}"), \
+        files, t, source
+
+
+def sequence_frames(files: list[Path], times_ns: np.ndarray, max_width: int = 0) -> Iterator[tuple[int, int, np.ndarray]]:
+    """(index, time ns, [H, W, 3] uint8 RGB) of each image of a sequence, as `frames` gives a video's; an
+    image that does not decode raises `VideoError` naming it (grey images come out as RGB)."""
+    for i, (path, t) in enumerate(zip(files, times_ns, strict=True)):
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise VideoError(path, None, "OpenCV cannot read this image", "replace or remove the damaged frame")
+        if max_width and bgr.shape[1] > max_width:
+            h = round(bgr.shape[0] * max_width / bgr.shape[1])
+            bgr = cv2.resize(bgr, (max_width, h), interpolation=cv2.INTER_AREA)
+        yield i, int(t), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def write_video(path: Path, frames_rgb: Iterator[np.ndarray], fps: float, fourcc: str = "mp4v") -> Path:

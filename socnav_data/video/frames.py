@@ -42,6 +42,9 @@ class FrameSpec:
 
     fps: PositiveFloat = 3.0  # frames sampled per second of video (the nearest frame to each tick)
     max_width: NonNegativeInt = 640  # decode at most this wide (SIFT at <= 640 px is as accurate and far cheaper)
+    # Image sequences named by frame number (KITTI's 000000.png) carry no time: the rate they were taken at.
+    # (Sequences named by time, as TUM's 1341847980.722988.png, keep their own clock and ignore it.)
+    sequence_fps: NonNegativeFloat = 0.0
     min_sharpness: NonNegativeFloat = 1.0  # textureless (a covered lens, a blank wall): Laplacian variance below this
     blur_ratio: NonNegativeFloat = 0.35  # blurred: sharpness below this share of the median of recent frames
     blur_window: PositiveInt = 5  # ~1.7 s at 3 fps: long enough to see a sudden blur, short enough to follow the scene

@@ -5,8 +5,10 @@
 Incremental mapping sometimes mis-registers a stretch of frames and returns a bent or jumping trajectory
 whose reprojection error looks as good as a correct one. These tests caught every broken model in the
 probe described in issue 5:
-- `height_spread`: std / median of the per-frame camera heights above the local ground planes (a sound
-  model stays near 0.04; a broken one reaches 0.09 and more);
+- `height_spread`: std / median of the running median (+- 3 frames) of the per-frame camera heights above
+  the local ground planes (a sound synthetic model stays near 0.04, a broken one reaches 0.09 and more; on
+  real roads single frames scatter by 10-15 %, which the running median takes out);
+- `height_noise`: the same of the raw heights, only beyond `max_height_noise` (planes that fit nothing);
 - `speed_outlier`: a step between consecutive registered frames faster than a walker moves (a jump);
 - `collapsed_positions`: a run of kept frames (the images changed) whose positions barely move while the
   camera does not turn either (a stretch registered onto one spot);
@@ -25,6 +27,7 @@ from ..config import NonNegativeFloat, PositiveFloat, PositiveInt
 @dataclass(frozen=True)
 class QualitySpec:
     max_height_spread: PositiveFloat = 0.09
+    max_height_noise: PositiveFloat = 0.35
     max_step_speed_mps: PositiveFloat = 3.5  # faster than a brisk walker between two frames: a jump
     collapse_frames: PositiveInt = 5  # this many consecutive kept frames ...
     collapse_m: NonNegativeFloat = 0.05  # ... moving less than this in all ...
@@ -43,11 +46,13 @@ class Failure:
 
 
 def check_model(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, t_s: np.ndarray, height_spread: float,
-                window_spread: float, spec: QualitySpec) -> list[Failure]:
+                window_spread: float, spec: QualitySpec, height_noise: float = 0.0) -> list[Failure]:
     """Every check the trajectory (metres, radians, seconds; one entry per registered frame) fails."""
     out = []
     if height_spread > spec.max_height_spread:
         out.append(Failure("height_spread", height_spread, spec.max_height_spread))
+    if height_noise > spec.max_height_noise:
+        out.append(Failure("height_noise", height_noise, spec.max_height_noise))
     step = np.hypot(np.diff(x), np.diff(y))
     speed = step / np.maximum(np.diff(t_s), 1e-9)
     if speed.size and speed.max() > spec.max_step_speed_mps:

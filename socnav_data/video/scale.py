@@ -4,7 +4,10 @@ Ground plane (primary): the sparse points seen in the lower band of the images (
 video) near each camera are fitted with RANSAC planes, one per frame over the points of frames k +- 3
 (local planes follow a street that bends or slopes). Each plane gives the up direction and the camera's
 height above the ground in model units; metres per unit = `camera_height_m` / median height. The
-spread of the per-frame heights (std / median) is the quality flag: about 0.04 or less is a sound model.
+quality flag is the spread (std / median) of the heights' running median over +- `window_frames`: on
+real ground (camber, kerbs, parked cars in the lower band) single frames' planes scatter by 10-15 %
+(KITTI: raw spread 0.11-0.14 on sound models), which says nothing about the model; a stretch registered
+at another height or scale shifts the running median and keeps its spread.
 Windowed: the same heights in sliding windows of `window_s` (about 5 s) give a scale per frame, which
 follows SfM's scale drift along a long model; positions are integrated step by step with it.
 Metric depth (where depth maps are supplied): the median ratio of metric to model depth at the sparse
@@ -48,7 +51,11 @@ class GroundFit:
     up: np.ndarray  # [3] unit, model frame
     heights: np.ndarray  # [N] camera height above its local plane, model units (nan where none)
     metres_per_unit: float
-    height_spread: float  # std / median of the finite heights
+    height_spread: float  # std / median of the finite heights (frame-to-frame noise included)
+    # std / median of the heights' running median over +- window_frames: what is left when the frame-to-frame
+    # noise of real ground (camber, kerbs, cars in the lower band) is taken out; a stretch registered at
+    # another height keeps it (quality.max_height_spread judges this one)
+    height_drift: float = float("nan")
 
 
 def _project(m: Model, k: int, xyz: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -121,7 +128,18 @@ def fit_ground(m: Model, K: np.ndarray, image_height: int, spec: ScaleSpec) -> G
     up = np.mean(normals, axis=0)
     up /= np.linalg.norm(up)
     med = float(np.median(heights[ok]))
-    return GroundFit(up, heights, spec.camera_height_m / med, float(np.std(heights[ok]) / med))
+    return GroundFit(up, heights, spec.camera_height_m / med, float(np.std(heights[ok]) / med),
+                     running_spread(heights, spec.window_frames) / med)
+
+
+def running_spread(heights: np.ndarray, w: int) -> float:
+    """std of the running median (+- w frames, finite values only) of a height series, in its units."""
+    h = np.asarray(heights, dtype=float)
+    ok = np.isfinite(h)
+    idx = np.flatnonzero(ok)
+    vals = h[ok]
+    smooth = np.array([np.median(vals[np.abs(idx - k) <= w]) for k in idx])
+    return float(np.std(smooth)) if smooth.size else float("nan")
 
 
 def windowed_scale(fit: GroundFit, t_s: np.ndarray, spec: ScaleSpec) -> tuple[np.ndarray, float]:
