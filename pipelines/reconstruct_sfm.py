@@ -112,6 +112,9 @@ MOVERS: dict[str, tuple[tuple[float, float], float]] = {
 }
 
 
+SEQUENCE_TIME = {"file_name_seconds": "file_name_seconds", "index_at_fps": "nominal_rate"}  # video.json -> episode.v1
+
+
 def with_mover(cfg: Config, mover: str) -> Config:
     """`cfg` with the speed checks of what carries the camera (`MOVERS`)."""
     if mover not in MOVERS:
@@ -494,9 +497,12 @@ def _write(rec, folder, seg: Segment, part, k: int, cfg: Config, tmp: Path) -> d
                           {"camera_height_m": cfg.scale.camera_height_m, "windowed": cfg.scale.windowed,
                            "window_s": cfg.scale.window_s, "intrinsics": first["intrinsics"],
                            "pieces": [{"label": p["label"], "estimates": p["estimates"], "window_scale": p["window_scale"],
-                                       "uncertainty_rel": p["uncertainty_rel"]} for p in pieces]}),
+                                       "uncertainty_rel": p["uncertainty_rel"], "height_spread": p["height_spread"],
+                                       "height_noise": p.get("height_noise")} for p in pieces]}),
         source={"files": [{"name": rec["source"]["name"], "sha256": rec["source"]["sha256"], "bytes": rec["source"]["bytes"]}],
-                "streams": {"video": rec["source"]["name"]}, "time_source": "pts", "time_range_ns": [int(pt[0]), int(pt[-1])]},
+                "streams": {"video": rec["source"]["name"]},
+                "time_source": SEQUENCE_TIME.get(rec["source"].get("time_source", ""), "pts"),
+                "time_range_ns": [int(pt[0]), int(pt[-1])]},
         filters=tuple({"name": n, "dropped": int(c)} for n, c in sorted(rec["counts"].items())
                       if n in ("textureless", "blurred", "near_duplicate")),
         tags=tuple(spans), max_gap_s=cfg.max_frame_gap_s,

@@ -164,3 +164,31 @@ def test_real_kitti_footage_gives_a_metric_path_within_2_percent_known_and_5_unk
     assert intr_u["given_as"] == "estimated"
     print(f"KITTI excerpt: path length error {100 * err:+.2f} % (intrinsics given), {100 * err_u:+.2f} % (estimated)")
     assert math.isfinite(err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ground", ["slope", "camber", "kerb", "ramp"])
+def test_real_looking_ground_is_accepted_with_a_metric_path(tmp_path, ground):
+    """Sloped, cambered, kerbed and ramped streets (synthetic, ground truth known) pass the default checks."""
+    from socnav_data.episode import read_episode
+    from socnav_data.video.synthetic import StreetSpec, write_street_video
+
+    spec = StreetSpec(duration_s=16.0, stop_at_s=100.0, turn_at_s=6.0, ground=ground, seed=3)
+    gt = write_street_video(tmp_path / f"{ground}.mp4", spec)
+    frames = tmp_path / "frames"
+    extract_frames.run(extract_frames.PRESETS["default"], [tmp_path / f"{ground}.mp4"], frames, progress=False)
+    cfg = reconstruct_sfm.PRESETS["default"]
+    cfg = replace(cfg, sfm=replace(cfg.sfm, camera=(spec.focal_px, spec.focal_px, spec.width / 2, spec.height / 2)))
+    res = reconstruct_sfm.run(cfg, [frames], tmp_path / "eps", progress=False)
+    assert res.counts["total"] >= 1
+    ep = read_episode(next(p for p in (tmp_path / "eps").iterdir() if (p / "episode.json").is_file()))
+    x, y, _, _ = ep.poses.interpolate(ep.frame_stamp_ns, 1.0)
+    t = ep.frame_stamp_ns / 1e9  # the video's presentation times: frame k of the truth at k / fps
+    i0, i1 = int(round(t[0] * spec.fps)), int(round(t[-1] * spec.fps))
+    truth = float(np.hypot(*np.diff(gt[i0 : i1 + 1, 1:3], axis=0).T).sum())
+    length = float(np.hypot(np.diff(x), np.diff(y)).sum())
+    piece = ep.meta.scale.details["pieces"][0]
+    err = 100 * (length / truth - 1)
+    print(f"{ground}: {len(ep.frame_stamp_ns)} frames, path {length:.2f} m vs {truth:.2f} m ({err:+.2f} %), "
+          f"height spread {piece['height_spread']} (raw {piece['height_noise']})")
+    assert abs(length / truth - 1) < 0.03

@@ -48,6 +48,15 @@ class StreetSpec:
     height: int = 360
     focal_px: float = 500.0
     seed: int = 0
+    # The shape of the ground (real streets are not one plane), for the checks that must accept real ground:
+    # flat; slope (a constant `grade` uphill along x); camber (the road crowned, falling by `camber` either
+    # side of y = 0); kerb (raised `kerb_m` sidewalks beyond |y| = `kerb_y_m`); ramp (flat, then `grade`
+    # uphill from x = 6 m to 30 m, then flat again: two kinks).
+    ground: str = "flat"
+    grade: float = 0.06
+    camber: float = 0.03
+    kerb_m: float = 0.15
+    kerb_y_m: float = 3.0
 
     @property
     def K(self) -> np.ndarray:
@@ -66,6 +75,25 @@ def _texture(rng: np.random.Generator, size: int = 768) -> np.ndarray:
         centre = tuple(int(v) for v in rng.integers(0, size, 2))
         cv2.circle(out, centre, int(rng.integers(4, 30)), colour, -1)
     return out
+
+
+GROUNDS = ("flat", "slope", "camber", "kerb", "ramp")
+RAMP_M = (6.0, 30.0)  # on the 8 m tile boundaries of a walk starting at x = 0 (tiles from x = -10 m)
+
+
+def ground_z(spec: StreetSpec, x: float, y: float) -> float:
+    """Height of the ground (metres) at world (x, y)."""
+    if spec.ground == "slope":
+        return spec.grade * x
+    if spec.ground == "camber":
+        return -spec.camber * abs(y)
+    if spec.ground == "kerb":
+        return spec.kerb_m if abs(y) > spec.kerb_y_m else 0.0
+    if spec.ground == "ramp":
+        return spec.grade * (min(max(x, RAMP_M[0]), RAMP_M[1]) - RAMP_M[0])
+    if spec.ground != "flat":
+        raise ValueError(f"ground {spec.ground!r}: one of {GROUNDS}")
+    return 0.0
 
 
 def walk_poses(spec: StreetSpec) -> np.ndarray:
@@ -107,15 +135,31 @@ def _planes(spec: StreetSpec, x_min: float, x_max: float, rng: np.random.Generat
     tiles = []
     w, hgt, tile = spec.street_half_width_m, spec.facade_height_m, spec.tile_m
     x0 = x_min - 10.0
+    # Ground tiles are planar pieces: split across y where the ground folds (the crown, the kerbs).
+    ys = [-w + j * tile for j in range(int(math.ceil(2 * w / tile)))] + [w]
+    if spec.ground == "camber":
+        ys.append(0.0)
+    if spec.ground == "kerb":
+        ys += [-spec.kerb_y_m, spec.kerb_y_m]
+    ys = sorted(set(ys))
+    z = lambda px, py: ground_z(spec, px, py)  # noqa: E731
     for k in range(int(math.ceil((x_max - x_min + 20.0) / tile))):
         x = x0 + k * tile
-        for j in range(int(math.ceil(2 * w / tile))):
-            y = -w + j * tile
-            tiles.append((np.array([x, y, 0.0]), np.array([tile, 0, 0.0]), np.array([0, min(tile, w - y), 0.0]), _tex(rng)))
+        for ya, yb in zip(ys[:-1], ys[1:], strict=True):
+            ym = 0.5 * (ya + yb)  # the piece's own level (kerbs: a step at its edge)
+            za = z(x, ym) + (z(x, ya + 1e-9) - z(x, ym) if spec.ground == "camber" else 0.0)
+            o = np.array([x, ya, za])
+            A = np.array([tile, 0, z(x + tile, ym) - z(x, ym)])
+            B = np.array([0, yb - ya, (z(x, yb - 1e-9) - za) if spec.ground == "camber" else 0.0])
+            tiles.append((o, A, B, _tex(rng)))
+        if spec.ground == "kerb":  # the kerbs' vertical faces
+            for side in (spec.kerb_y_m, -spec.kerb_y_m):
+                tiles.append((np.array([x, side, 0.0]), np.array([tile, 0, 0.0]), np.array([0, 0, spec.kerb_m]), _tex(rng)))
         for side in (w, -w):
+            base, rise = z(x, side), z(x + tile, side) - z(x, side)
             for j in range(int(math.ceil(hgt / tile))):
                 up = np.array([0, 0, min(tile, hgt - j * tile)])
-                tiles.append((np.array([x, side, j * tile]), np.array([tile, 0, 0.0]), up, _tex(rng)))
+                tiles.append((np.array([x, side, base + j * tile]), np.array([tile, 0, rise]), up, _tex(rng)))
     return tiles
 
 
@@ -142,7 +186,7 @@ def camera_pose(x: float, y: float, yaw: float, height: float) -> tuple[np.ndarr
 
 
 def render_frame(spec: StreetSpec, tiles, x: float, y: float, yaw: float) -> np.ndarray:
-    R, C = camera_pose(x, y, yaw, spec.camera_height_m)
+    R, C = camera_pose(x, y, yaw, ground_z(spec, x, y) + spec.camera_height_m)
     K = spec.K
     img = np.full((spec.height, spec.width, 3), (200, 215, 235), np.uint8)  # sky
     for o, A, B, tex in tiles:
@@ -205,7 +249,7 @@ def depth_maps(spec: StreetSpec, times_s: list[float], scale: float = 1.0) -> li
     for ts in times_s:
         k = int(round(ts * spec.fps))
         _, x, y, yaw = gt[k]
-        R, C = camera_pose(x, y, yaw + float(pan_offset(spec, np.array([ts]))[0]), spec.camera_height_m)
+        R, C = camera_pose(x, y, yaw + float(pan_offset(spec, np.array([ts]))[0]), ground_z(spec, x, y) + spec.camera_height_m)
         d_world = rays @ R  # R.T @ ray, per pixel
         depth = np.zeros((spec.height, spec.width), np.float32)
         for o, A, B, _tex in tiles:
