@@ -1,6 +1,6 @@
 """Benchmark: D_video on synthetic walking videos: registration, ATE, scale error per method, CPU per minute.
 
-    .venv/bin/python bench/video.py [--seconds 24] [--fps 2,3,5] [--clips street,whip,long]
+    .venv/bin/python bench/video.py [--seconds 24] [--fps 2,3,5] [--clips street,whip,long,kitti]
 
 Clips (`socnav_data/video/synthetic.py`, 640x360, ground truth known, given intrinsics, camera-height
 prior 1.5 m):
@@ -11,6 +11,12 @@ prior 1.5 m):
   (extract_frames, reconstruct_sfm; this process and its threads);
 - whip: 30 s with a whip pan (1.6 rad out and back in 1 s, motion-blurred) and a 3 s textureless stretch;
 - long: 84 s with two U-turns (two 60 s chunks joined on their shared frames).
+- kitti: real footage (`../shared/corpus/video/kitti_excerpt_a`: 51 frames of a KITTI odometry drive at
+  10 Hz, 1226x370, a car camera 1.65 m above the road, ground-truth poses), as an image sequence at 10 fps
+  through extract_frames and reconstruct_sfm with default checks and `--mover vehicle`, with the calibrated
+  intrinsics in source pixels and with intrinsics estimated: registered frames, path-length error and ATE
+  against the truth, CPU seconds per minute (targets, issue 16: |path error| < 2 % known, < 5 % unknown;
+  skipped when the corpus is absent).
 For whip and long (3 fps): the share of kept frames in accepted segments, the segments, and the worst
 ATE among them. The per-model scale (no windows) is measured beside the windowed default on long.
 Targets (issue 5, this 2-core machine): ATE < 0.10 m, ground-plane scale error < 3 %, <= 120 CPU-s per
@@ -148,18 +154,58 @@ def clip(name: str, tmp: Path, checks: list) -> None:
         checks.append((f"worst ATE of an accepted segment, m ({tag})", worst, "<= 0.3", worst <= 0.3))
 
 
+KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "corpus" / "video" / "kitti_excerpt_a"
+KITTI_K = (707.0912, 707.0912, 601.8873, 183.1104)  # calib.txt P0, in pixels of the 1226x370 images
+
+
+def kitti(tmp: Path, checks: list) -> None:
+    """The real KITTI excerpt: known and estimated intrinsics (see the module docstring)."""
+    from socnav_data.episode import read_episode
+    from socnav_data.geometry import align_2d
+
+    if not (KITTI / "image_l").is_dir():
+        print(f"kitti: skipped, corpus footage missing ({KITTI})")
+        return
+    truth_xz = np.loadtxt(KITTI / "poses.txt").reshape(-1, 3, 4)[:, [0, 2], 3]  # camera x right, z forward
+    truth = float(np.hypot(*np.diff(truth_xz, axis=0).T).sum())
+    t0 = cpu_s()
+    extract_frames.run(replace(extract_frames.PRESETS["default"], fps=10.0, sequence_fps=10.0), [KITTI / "image_l"],
+                       tmp / "f_kitti", progress=False)
+    t_extract = cpu_s() - t0
+    for label, cam, target in (("intrinsics given", KITTI_K, 0.02), ("intrinsics estimated", None, 0.05)):
+        cfg = reconstruct_sfm.with_mover(reconstruct_sfm.PRESETS["default"], "vehicle")
+        cfg = replace(cfg, scale=replace(cfg.scale, camera_height_m=1.65), sfm=replace(cfg.sfm, camera=cam))
+        t1 = cpu_s()
+        out = tmp / f"e_kitti_{label.split()[1]}"
+        reconstruct_sfm.run(cfg, [tmp / "f_kitti"], out, progress=False)
+        secs = cpu_s() - t1 + t_extract
+        ep = read_episode(next(p for p in out.iterdir() if (p / "episode.json").is_file()))
+        x, y, _, _ = ep.poses.interpolate(ep.frame_stamp_ns, 1.0)
+        est = np.stack([x, y], axis=1)
+        k = np.round(ep.frame_stamp_ns / 1e8).astype(int)  # frame numbers at 10 Hz
+        _, _, _, ate = align_2d(est, truth_xz[k], with_scale=False)
+        err = float(np.hypot(*np.diff(est, axis=0).T).sum()) / float(np.hypot(*np.diff(truth_xz[k], axis=0).T).sum()) - 1
+        print(f"kitti ({label}): {len(k)} of 51 frames registered, path {100 * err:+.2f} % against {truth:.2f} m of "
+              f"truth, ATE (rigid) {ate:.3f} m, CPU {secs / (5.1 / 60):.0f} s per minute")
+        checks.append((f"path-length error, KITTI excerpt ({label})", abs(err), f"< {target}", abs(err) < target))
+        checks.append((f"ATE (rigid), m, KITTI excerpt ({label})", ate, "no target", None))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=24.0, help="street video length (>= 20 s for the issue's figures)")
     ap.add_argument("--fps", default="2,3,5", help="sampling rates to measure on the street video, comma-separated")
-    ap.add_argument("--clips", default="street,whip,long", help="which clips: street, whip, long")
+    ap.add_argument("--clips", default="street,whip,long,kitti", help="which clips: street, whip, long, kitti")
     args = ap.parse_args()
     logging.disable(logging.WARNING)
     tmp = Path(tempfile.mkdtemp(prefix="socnav-bench-video-"))
     checks: list = []
     try:
         for name in args.clips.split(","):
-            street(args, tmp, checks) if name == "street" else clip(name, tmp, checks)
+            if name == "kitti":
+                kitti(tmp, checks)
+            else:
+                street(args, tmp, checks) if name == "street" else clip(name, tmp, checks)
         return report(checks, 58, "8.3f")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
