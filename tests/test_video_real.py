@@ -192,3 +192,59 @@ def test_real_looking_ground_is_accepted_with_a_metric_path(tmp_path, ground):
     print(f"{ground}: {len(ep.frame_stamp_ns)} frames, path {length:.2f} m vs {truth:.2f} m ({err:+.2f} %), "
           f"height spread {piece['height_spread']} (raw {piece['height_noise']})")
     assert abs(length / truth - 1) < 0.03
+
+
+@pytest.mark.slow
+def test_deliberately_broken_models_are_still_refused(tmp_path):
+    """A real SfM model of the synthetic street passes; copies of it broken as incremental mapping breaks
+    models (a stretch registered at another height, a jump, a stretch collapsed onto one spot) fail."""
+    from socnav_data.video.backend import Attempt, get_backend
+    from socnav_data.video.scale import fit_ground
+    from socnav_data.video.synthetic import StreetSpec, write_street_video
+
+    spec = StreetSpec(duration_s=16.0, stop_at_s=100.0, turn_at_s=6.0, seed=5)
+    write_street_video(tmp_path / "s.mp4", spec)
+    extract_frames.run(extract_frames.PRESETS["default"], [tmp_path / "s.mp4"], tmp_path / "f", progress=False)
+    folder = next((tmp_path / "f").glob("*/video.json")).parent
+    rec = json.loads((folder / "video.json").read_text())
+    cfg = reconstruct_sfm.PRESETS["default"]
+    cfg = replace(cfg, sfm=replace(cfg.sfm, camera=(spec.focal_px, spec.focal_px, spec.width / 2, spec.height / 2)))
+    cfg, intr = reconstruct_sfm.video_intrinsics(cfg, rec)
+    names = [Path(k["file"]).name for k in rec["kept"]]
+    backend = get_backend(cfg.backend, cfg.sfm)
+    (model,) = backend.reconstruct(folder / "frames", names, tmp_path / "work", Attempt("incremental", 0))
+    v = reconstruct_sfm._Video(rec, folder, cfg, backend, reconstruct_sfm.DepthMaps({}),
+                               {Path(k["file"]).name: k["pts_ns"] for k in rec["kept"]}, tmp_path / "w2", intrinsics=intr)
+    piece, fails = reconstruct_sfm._evaluate(v, model, "sound", 16.0)
+    assert piece is not None and not fails
+    K = np.array([[spec.focal_px, 0, spec.width / 2], [0, spec.focal_px, spec.height / 2], [0, 0, 1.0]])
+    fit = fit_ground(model, K, spec.height, cfg.scale)
+    h = float(np.nanmedian(fit.heights))
+    n = len(model.names)
+    fwd = model.centres[-1] - model.centres[0]
+    fwd /= np.linalg.norm(fwd)
+
+    def broken(change) -> list[str]:
+        c = model.centres.copy()
+        change(c)
+        m = replace(model, centres=c)
+        piece, fails = reconstruct_sfm._evaluate(v, m, "broken", 16.0)
+        assert piece is None
+        return [f.code for f in fails]
+
+    a, b = n // 3, 2 * n // 3
+
+    def lower(c):  # a stretch registered 30 % of the camera height off the ground
+        c[a:b] -= 0.3 * h * fit.up
+
+    def jump(c):  # the second half 3 m (model units of it) ahead
+        c[n // 2:] += fwd * 3.0 / piece.info["metres_per_unit"]
+
+    def collapse(c):  # ten frames onto one spot
+        c[a:a + 10] = c[a]
+
+    codes = {name: broken(fn) for name, fn in (("stretch", lower), ("jump", jump), ("collapse", collapse))}
+    print(codes)
+    assert "height_spread" in codes["stretch"] or "scale_window_spread" in codes["stretch"]
+    assert "speed_outlier" in codes["jump"]
+    assert "collapsed_positions" in codes["collapse"]
