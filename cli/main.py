@@ -46,14 +46,11 @@ def cmd_build_samples(args: argparse.Namespace) -> int:
     from pipelines import build_samples
 
     cfg = apply_overrides(_preset(build_samples.PRESETS, args.preset), args.set)
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = build_samples.run(cfg, [Path(p) for p in args.episodes], Path(args.out), overwrite=args.overwrite,
                             workers=args.workers, progress=not args.quiet, verify=args.verify)
-    _report_skips(res)
-    print(res.summary)
-    return 0
+    return _finish(res)
 
 
 def cmd_convert_logs(args: argparse.Namespace) -> int:
@@ -64,11 +61,22 @@ def cmd_convert_logs(args: argparse.Namespace) -> int:
     for role in ("pose", "image"):  # topics the user names are strict (the preset's own lists are not)
         if f"{role}_topics" in keys and f"discover_{role}_topics" not in keys:
             cfg = dataclasses.replace(cfg, **{f"discover_{role}_topics": False})
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = convert_logs.run(cfg, [Path(p) for p in args.inputs], Path(args.out), preset=args.preset,
                            overwrite=args.overwrite, workers=args.workers, progress=not args.quiet, verify=args.verify)
+    return _finish(res)
+
+
+def _show_config(args: argparse.Namespace, cfg: Any) -> bool:
+    """With --show-config: print the resolved config (the stage then stops)."""
+    if args.show_config:
+        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    return bool(args.show_config)
+
+
+def _finish(res: Any) -> int:
+    """A finished stage: its skips (with hints) on stderr, its one-line summary on stdout; exit 0."""
     _report_skips(res)
     print(res.summary)
     return 0
@@ -93,8 +101,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from pipelines import plan_trajectories
 
     cfg = apply_overrides(_preset(plan_trajectories.PRESETS, args.preset), args.set)
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = plan_trajectories.run(cfg, Path(args.map), Path(args.road_network) if args.road_network else None, Path(args.out),
                                 overwrite=args.overwrite, verify=args.verify)
@@ -128,14 +135,11 @@ def cmd_extract_frames(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, fps=args.fps)
     if args.sequence_fps is not None:
         cfg = dataclasses.replace(cfg, sequence_fps=args.sequence_fps)
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = extract_frames.run(cfg, [Path(p) for p in args.videos], Path(args.out), overwrite=args.overwrite,
                              workers=args.workers, progress=not args.quiet, verify=args.verify)
-    _report_skips(res)
-    print(res.summary)
-    return 0
+    return _finish(res)
 
 
 def cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -156,8 +160,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, fov_deg=args.fov_deg)
     if args.mover:
         cfg = reconstruct_sfm.with_mover(cfg, args.mover)
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     if args.scale_from:
         cfg = dataclasses.replace(cfg, primary=args.scale_from)
@@ -166,9 +169,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     res = reconstruct_sfm.run(cfg, [Path(p) for p in args.frames], Path(args.out), overwrite=args.overwrite,
                               depth_dir=Path(args.depth) if args.depth else None, workers=args.workers, progress=not args.quiet,
                               verify=args.verify)
-    _report_skips(res)
-    print(res.summary)
-    return 0
+    return _finish(res)
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -178,28 +179,22 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.camera:
         cfg = render_views.with_camera(cfg, args.camera)
     cfg = apply_overrides(cfg, args.set)
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = render_views.run(cfg, Path(args.trajectories), Path(args.scene), Path(args.out), depth=args.depth,
                            overwrite=args.overwrite, workers=args.workers, progress=not args.quiet, verify=args.verify)
-    _report_skips(res)
-    print(res.summary)
-    return 0
+    return _finish(res)
 
 
 def cmd_traversability(args: argparse.Namespace) -> int:
     from pipelines import label_traversability
 
     cfg = apply_overrides(_preset(label_traversability.PRESETS, args.preset), args.set)
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = label_traversability.run(cfg, [Path(p) for p in args.episodes], Path(args.out), overwrite=args.overwrite,
                                    workers=args.workers, progress=not args.quiet, verify=args.verify)
-    _report_skips(res)
-    print(res.summary)
-    return 0
+    return _finish(res)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -208,8 +203,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = apply_overrides(_preset(train.PRESETS, args.preset), args.set)
     if args.steps is not None:
         cfg = apply_overrides(cfg, [f"steps={args.steps}"])
-    if args.show_config:
-        print(json.dumps(dataclasses.asdict(cfg), indent=1))
+    if _show_config(args, cfg):
         return 0
     res = train.run(cfg, [Path(p) for p in args.data], Path(args.out), device=args.device,
                     init=Path(args.init) if args.init else None, overwrite=args.overwrite, check_images=args.check_images,
