@@ -264,6 +264,14 @@ def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="log the resolved config and each skip")
 
 
+def _output_options(p: argparse.ArgumentParser, overwrite_help: str, config_word: str = "config") -> None:
+    """--show-config, --overwrite and --verify, which every stage writing an output folder takes."""
+    p.add_argument("--show-config", action="store_true", help=f"print the resolved {config_word} and exit")
+    p.add_argument("--overwrite", action="store_true", help=overwrite_help)
+    p.add_argument("--verify", action="store_true",
+                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="socnav", description="SocNav Dataset pipeline: sources -> Episodes -> point-goal shards."
@@ -289,10 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="default", help="config preset: default, dense, small")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. samples.sample_rate_hz=2 or splits.seed=3")
-    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_build_samples)
 
@@ -307,10 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="generic", help=f"topics and filters: {', '.join(PRESET_NAMES)} (default generic)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a preset field, e.g. rate_hz=2, image_topics=/cam/compressed, require_images=false")
-    p.add_argument("--show-config", action="store_true", help="print the resolved preset and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another preset or inputs")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another preset or inputs", "preset")
     _common(p)
     p.set_defaults(func=cmd_convert_logs)
 
@@ -327,10 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="default", help="default (3 fps), dense (5 fps), sparse (2 fps)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field, e.g. max_width=480, chunk_s=45, blur_ratio=0.3")
-    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_extract_frames)
 
@@ -358,10 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="default", help="default, fast (no retries), global (GLOMAP mapper)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field, e.g. sfm.max_num_features=3000, quality.max_height_spread=0.06")
-    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_reconstruct)
 
@@ -377,10 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="default", help="default (100 trajectories, 2 recoveries each), small")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. trajectories=500, recovery.lateral_offset_max_m=1.5, seed=3")
-    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another config")
     _common(p, workers=False)
     p.set_defaults(func=cmd_plan)
 
@@ -400,10 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field, e.g. camera.width=640, camera.height=360, timing.frame_rate_hz=2, "
                    "people.people_per_100m=0, max_trajectories=10")
-    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_render)
 
@@ -417,10 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="default", help="default (every 5th frame), all (every frame)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field, e.g. frame_stride=1, polygons.epsilon_px=3, splits.train=0.8")
-    p.add_argument("--show-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--overwrite", action="store_true", help="rebuild over an output made with another config")
-    p.add_argument("--verify", action="store_true",
-                   help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
+    _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_traversability)
 
