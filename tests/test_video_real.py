@@ -64,14 +64,14 @@ def test_extract_frames_takes_an_image_folder_as_one_input(tmp_path):
     spec = StreetSpec(duration_s=3.0, fps=10.0, width=320, height=180, focal_px=250.0)
     gt = walk_poses(spec)
     tiles = _planes(spec, float(gt[:, 1].min()), float(gt[:, 1].max()), np.random.default_rng(0))
-    seq = tmp_path / "walk"
-    seq.mkdir()
+    seq = tmp_path / "in" / "walk"
+    seq.mkdir(parents=True)
     for k, (_, x, y, yaw) in enumerate(gt):
         cv2.imwrite(str(seq / f"{k:06d}.png"), cv2.cvtColor(render_frame(spec, tiles, x, y, yaw), cv2.COLOR_RGB2BGR))
     (seq / "notes.txt").write_text("not an image")
-    res = extract_frames.run(replace(extract_frames.PRESETS["default"], fps=5.0, sequence_fps=10.0), [tmp_path],
-                             tmp_path.parent / "frames", progress=False)
-    rec = json.loads(next((tmp_path.parent / "frames").glob("*/video.json")).read_text())
+    res = extract_frames.run(replace(extract_frames.PRESETS["default"], fps=5.0, sequence_fps=10.0), [tmp_path / "in"],
+                             tmp_path / "frames", progress=False)
+    rec = json.loads(next((tmp_path / "frames").glob("*/video.json")).read_text())
     assert res.manifest["stats"]["videos"] == 1 and rec["source"]["kind"] == "image_sequence"
     assert rec["source"]["images"] == 30 and rec["source"]["time_source"] == "index_at_fps"
     assert rec["video"]["fps"] == 10.0 and rec["video"]["width"] == 320
