@@ -366,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "distance, A* shortest path, densified. Recovery trajectories: start offset sideways and "
                        "turned 45-90 degrees away from the path, straight to the point 5 m ahead with 1 cm noise, then "
                        "the standard path; kept only with clearance. Writes trajectories.parquet, network.geojson, plan.png.")
-    p.add_argument("map", help="map_server .yaml, semantic legend .yaml/.json, or MovingAI .map")
+    p.add_argument("map", help="map_server .yaml, semantic legend .yaml/.json, MovingAI .map, or a mesh (.ply/.obj/.glb/.gltf: "
+                   "its occupancy is derived)")
     p.add_argument("--road-network", help="GeoJSON LineStrings or node/edge JSON in map metres (default: extracted "
                    "from the free space)")
     p.add_argument("--out", required=True, help="folder to write")
