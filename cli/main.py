@@ -222,9 +222,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
+    from socnav_data.manifest import MANIFEST_NAME, read_manifest
     from socnav_data.validate import validate
+    from socnav_data.validate_tree import SHARD_KINDS, validate_tree
 
-    report = validate(Path(args.path), images=args.images, workers=args.workers, progress=not args.quiet)
+    path = Path(args.path)
+    if path.is_dir() and not ((path / MANIFEST_NAME).is_file() and read_manifest(path).get("kind") in SHARD_KINDS):
+        return _validate_tree(args, validate_tree(path, images=args.images, workers=args.workers, progress=not args.quiet))
+    report = validate(path, images=args.images, workers=args.workers, progress=not args.quiet)
     for p in report.problems[: args.max_problems]:
         print(str(p))
     if len(report.problems) > args.max_problems:
@@ -232,6 +237,27 @@ def cmd_validate(args: argparse.Namespace) -> int:
     status = "ok" if report.ok else "FAILED"
     print(f"validate: {status} files={report.files} samples={report.samples} problems={len(report.problems)} -> {report.root}")
     return 0 if report.ok else ValidationFailed.exit_code
+
+
+def _validate_tree(args: argparse.Namespace, results: list) -> int:
+    """A folder of datasets (or one Episode or frames dataset): each dataset's problems and one line; totals."""
+    if not results:
+        raise SocnavError(Path(args.path), None, "holds no dataset (no _manifest.json in it or below)",
+                          "point socnav validate at a stage's output folder, or a folder holding them")
+    root = Path(args.path)
+    shown = 0
+    for folder, _, report in results:
+        for p in report.problems[: max(0, args.max_problems - shown)]:
+            print(f"{folder.relative_to(root) if folder != root else '.'}: {p}")
+        shown += len(report.problems)
+    for folder, kind, report in results:
+        name = folder.relative_to(root).as_posix() if folder != root else "."
+        print(f"validate: {'ok' if report.ok else 'FAILED'} {name} [{kind}] files={report.files} "
+              f"samples={report.samples} problems={len(report.problems)}")
+    bad = [f for f, _, r in results if not r.ok]
+    print(f"validate: {'ok' if not bad else 'FAILED'} datasets={len(results)} failed={len(bad)} "
+          f"problems={sum(len(r.problems) for _, _, r in results)} -> {root}")
+    return ValidationFailed.exit_code if bad else 0
 
 
 def cmd_preview(args: argparse.Namespace) -> int:
@@ -469,7 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check shards against the schema and manifest; exit 0 only if all is well",
                        description="Checks every sample of every shard and the manifest (sha256, counts, "
                        "columns, NaN/inf, JPEG decoding, duplicate keys, split overlap) and lists every problem.")
-    p.add_argument("path", help="dataset folder (with _manifest.json) or one .parquet shard")
+    p.add_argument("path", help="dataset folder (with _manifest.json), one .parquet shard, or a folder of datasets "
+                   "(each found and validated by its kind: shards, trajectories, Episodes, frames)")
     p.add_argument("--images", choices=["decode", "header", "none"], default="decode",
                    help="decode every image (default), check JPEG markers only, or skip images")
     p.add_argument("--max-problems", type=int, default=200, help="problems to print (all are counted)")
