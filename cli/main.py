@@ -224,11 +224,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     from socnav_data.manifest import MANIFEST_NAME, read_manifest
     from socnav_data.validate import validate
-    from socnav_data.validate_tree import SHARD_KINDS, validate_tree
+    from socnav_data.validate_tree import SHARD_KINDS, find_datasets, validate_tree
 
     path = Path(args.path)
-    if path.is_dir() and not ((path / MANIFEST_NAME).is_file() and read_manifest(path).get("kind") in SHARD_KINDS):
-        return _validate_tree(args, validate_tree(path, images=args.images, workers=args.workers, progress=not args.quiet))
+    if path.is_dir():
+        if (path / MANIFEST_NAME).is_file():
+            tree = read_manifest(path).get("kind") not in SHARD_KINDS  # an Episode, frames or other dataset
+        else:  # a folder of datasets; a folder of bare shards (no manifest) is still checked as shards
+            tree = bool(find_datasets(path)) or not any(path.rglob("*.parquet"))
+        if tree:
+            return _validate_tree(args, validate_tree(path, images=args.images, workers=args.workers,
+                                                      progress=not args.quiet))
     report = validate(path, images=args.images, workers=args.workers, progress=not args.quiet)
     for p in report.problems[: args.max_problems]:
         print(str(p))
