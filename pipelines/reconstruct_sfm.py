@@ -410,9 +410,9 @@ def reconstruct_video(folder: Path, cfg: Config, out_dir: Path, depth_dir: Path 
         shutil.rmtree(tmp / "_sfm", ignore_errors=True)
         counts = +counts  # drop zero counts
         episodes = []
+        clip_s = (max(k["pts_ns"] for k in rec["kept"]) - min(k["pts_ns"] for k in rec["kept"])) / 1e9
         for seg in segments:
             for part in _split_at_gaps(seg, rec, cfg):
-                clip_s = (max(k["pts_ns"] for k in rec["kept"]) - min(k["pts_ns"] for k in rec["kept"])) / 1e9
                 if (part[1][-1] - part[1][0]) / 1e9 < min_span_s(cfg, clip_s):
                     counts["segment_too_short"] += 1
                     continue

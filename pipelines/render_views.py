@@ -25,6 +25,7 @@ config and seed give byte-identical Episodes.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import logging
@@ -34,9 +35,10 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from functools import cache
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from annotated_types import Interval
 
 from socnav_data.config import NonNegativeInt, PositiveFloat, Seed, Share
 from socnav_data.engine import run_items
@@ -100,7 +102,7 @@ class Config:
     split_unit: Literal["scene", "trajectory"] = "scene"  # the recording id: the scene, or each standard trajectory
     class_maps: bool = True  # classes/{i}.png per frame (the traversability labels need them)
     depth: bool = False  # depth/{i}.npy per frame (--depth)
-    jpeg_quality: Share | int = 90
+    jpeg_quality: Annotated[int, Interval(ge=1, le=100)] = 90
     inside_min_depth_m: PositiveFloat = 0.2
     inside_share: Share = 0.5  # frames with more than this share of pixels nearer than inside_min_depth_m are dropped
     occupancy_resolution_m: PositiveFloat = 0.1  # mesh scenes: the occupancy grid people are placed on
@@ -317,8 +319,6 @@ def render_trajectory(unit: _Unit) -> dict[str, Any]:
 
 def _key_seed(key: str) -> int:
     """A stable integer of a trajectory key (Python's hash() is salted per process)."""
-    import hashlib
-
     return int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "big")
 
 
@@ -347,25 +347,26 @@ def run(cfg: Config, trajectories_dir: Path, scene_path: Path, out_dir: Path, *,
         return _run(cfg, trajectories_dir, scene_path, out_dir, overwrite, workers, progress, verify)
 
 
-def _scene_files(scene_path: Path) -> list[Path]:
-    """The files a scene is read from (for the input digest): the file, its sidecar YAML, and for a map its image."""
+def _scene_inputs(cfg: Config, scene_path: Path) -> list[dict[str, str]]:
+    """The files a scene is read from, with their sha256 (the input digest): a map's own files as its loader
+    lists them (the YAML or legend and its image), or a mesh and its sidecar YAML."""
     if not scene_path.is_file():
         raise ConfigError(scene_path, None, "scene file missing", "give the map (.yaml/.map) or mesh the trajectories belong to")
-    files = [scene_path]
-    side = scene_path.with_suffix(".yaml")
-    if scene_path.suffix.lower() in MESH_SUFFIXES and side.is_file():
-        files.append(side)
-    return files
+    if scene_path.suffix.lower() not in MESH_SUFFIXES:
+        m = load_map(scene_path, movingai_resolution_m=cfg.movingai_resolution_m)
+        return [{"id": f"scene/{f['name']}", "sha256": f["sha256"]} for f in m.source["files"]]
+    files = [scene_path] + [p for p in [scene_path.with_suffix(".yaml")] if p.is_file()]
+    return [{"id": f"scene/{p.name}", "sha256": sha256_file(p)} for p in files]
 
 
 def _run(cfg: Config, plan_dir: Path, scene_path: Path, out_dir: Path, overwrite: bool, workers: int,
          progress: bool, verify: bool) -> StageResult:
     t0 = time.perf_counter()
     plan_manifest, traj_files = _trajectory_files(plan_dir)
-    scene_inputs = [{"id": f"scene/{p.name}", "sha256": sha256_file(p)} for p in _scene_files(scene_path)]
+    scene_inputs = _scene_inputs(cfg, scene_path)
     if scene_path.suffix.lower() not in MESH_SUFFIXES:
         planned_on = {i["sha256"] for i in plan_manifest.get("inputs", [])}
-        if scene_inputs[0]["sha256"] not in planned_on:
+        if any(i["sha256"] not in planned_on for i in scene_inputs):  # the map, and its image too
             raise ConfigError(scene_path, None, f"the trajectories in {plan_dir} were not planned on this map "
                               f"(planned on: {', '.join(i['id'] for i in plan_manifest.get('inputs', []))})",
                               "pass the map given to socnav plan, or a mesh of the same place")

@@ -148,9 +148,12 @@ def test_the_recorded_intrinsics_are_colmaps_and_the_class_maps_match_the_frames
     import cv2
 
     ids = cv2.imread(str(ep.root / "classes" / "000000.png"), cv2.IMREAD_UNCHANGED)
+    from socnav_data.sim import classes
+
     assert ids.shape == (48, 64) and ids.dtype == np.uint8
-    assert (ids[0] == 0).any() or (ids[0] > 0).all()  # sky (0) or buildings at the top row
-    assert ids[-1, 32] != 0  # ground below
+    # A plain occupancy map: free cells are floor, the rest 2.5 m walls (unknown); the top row is sky or wall.
+    assert set(np.unique(ids[0])) <= {classes.SKY, classes.BY_NAME["unknown"].id}
+    assert ids[-1, 32] == classes.BY_NAME["floor"].id  # the ground below the camera
 
 
 def test_auto_traversability_labels_of_the_rendered_frames_validate(rendered, tmp_path):
@@ -223,3 +226,17 @@ def test_the_real_willow_garage_map_renders_into_valid_episodes_samples_and_labe
     labels = label_traversability.run(label_traversability.PRESETS["small"], [tmp_path / "eps"], tmp_path / "labels",
                                       progress=False)
     assert labels.manifest["stats"]["mask_iou_mean"] > 0.9 and validate(tmp_path / "labels", progress=False).ok
+
+
+def test_a_map_whose_image_changed_after_planning_is_refused(planned, tmp_path):
+    import shutil
+
+    yml, plan = planned
+    copy = tmp_path / "maps"
+    shutil.copytree(yml.parent, copy)
+    pgm = copy / "city.pgm"
+    data = bytearray(pgm.read_bytes())
+    data[-1] ^= 0xFF  # the same YAML, another image: not the map the trajectories were planned on
+    pgm.write_bytes(bytes(data))
+    with pytest.raises(ConfigError, match="not planned on this map"):
+        render_views.run(FAST, plan, copy / "city.yaml", tmp_path / "out", progress=False)

@@ -27,6 +27,12 @@ class CitySpec:
     seed: int = 0
 
 
+def _lattice(spec: CitySpec | SemanticCitySpec) -> tuple[float, float, float]:
+    """(block pitch, map width, map height) in metres of a city of blocks between streets."""
+    pitch = spec.block_m + spec.street_m
+    return pitch, spec.blocks_x * pitch + spec.street_m, spec.blocks_y * pitch + spec.street_m
+
+
 def write_city(folder: Path, name: str = "city", spec: CitySpec = CitySpec()) -> tuple[Path, Path]:
     """Write `{name}.yaml`, `{name}.pgm` and `{name}_network.geojson`; returns (yaml, network) paths.
 
@@ -37,9 +43,7 @@ def write_city(folder: Path, name: str = "city", spec: CitySpec = CitySpec()) ->
     rng = np.random.default_rng(spec.seed)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    pitch = spec.block_m + spec.street_m
-    w_m = spec.blocks_x * pitch + spec.street_m
-    h_m = spec.blocks_y * pitch + spec.street_m
+    pitch, w_m, h_m = _lattice(spec)
     res = spec.resolution_m
     w, h = round(w_m / res), round(h_m / res)
     free = np.ones((h, w), dtype=bool)
@@ -199,9 +203,7 @@ def write_semantic_city(folder: Path, name: str = "city", spec: SemanticCitySpec
     rng = np.random.default_rng(spec.seed)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    pitch = spec.block_m + spec.street_m
-    w_m = spec.blocks_x * pitch + spec.street_m
-    h_m = spec.blocks_y * pitch + spec.street_m
+    pitch, w_m, h_m = _lattice(spec)
     s, half, cw = spec.sidewalk_m, spec.sidewalk_m / 2, spec.crosswalk_m / 2
     p = _Painter(w_m, h_m, spec.resolution_m, ids["road"])
     # The edge band: buildings (the city goes on beyond the map, and nothing walks off it).

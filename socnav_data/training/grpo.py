@@ -122,11 +122,15 @@ class MapIndex:
     def __init__(self, maps: list[OccupancyMap]) -> None:
         self.maps = {m.map_id: m for m in maps}
 
-    def clearance(self, map_id: str):
+    def map(self, map_id: str) -> OccupancyMap:
+        """The map of `map_id`; `GRPOError` naming the maps given when it is not among them."""
         if map_id not in self.maps:
             raise GRPOError(None, "map_id", f"samples on map '{map_id}', which is not among the maps given "
                             f"({', '.join(sorted(self.maps)) or 'none'})", "pass the map with --maps PATH")
-        return self.maps[map_id].clearance_at
+        return self.maps[map_id]
+
+    def clearance(self, map_id: str):
+        return self.map(map_id).clearance_at
 
 
 def batch_rewards(pred_m: np.ndarray, batch: dict[str, Any], group_size: int, maps: MapIndex,
@@ -218,10 +222,7 @@ def social_metrics(pred_m: np.ndarray, true_m: np.ndarray, map_ids: list[str], p
     clear_pred, clear_true, on = [], [], []
     for map_id in sorted({map_ids[i] for i in rows}):
         idx = np.array([i for i in rows if map_ids[i] == map_id])
-        m = maps.maps.get(map_id)
-        if m is None:
-            raise GRPOError(None, "map_id", f"samples on map '{map_id}', which is not among the maps given "
-                            f"({', '.join(sorted(maps.maps)) or 'none'})", "pass the map with --maps PATH")
+        m = maps.map(map_id)
         r = total(pred_m[idx], true_m[idx], poses[idx], m.clearance_at, spec)
         ref = total(true_m[idx], true_m[idx], poses[idx], m.clearance_at, spec)
         for name, v in r.items():
