@@ -334,3 +334,18 @@ def read_columns(path: Path, columns: list[str]) -> dict[str, list[Any]]:
 def read_rows(path: Path, rows: list[int]) -> list[dict[str, Any]]:
     """Rows of one shard by index, as dicts."""
     return open_shard(path).read().take(pa.array(rows, pa.int64())).to_pylist()
+
+
+OBS_SLOTS = 6  # o_{t-5} .. o_t
+
+
+def row_jpegs(cols: dict[str, Any], r: int) -> list[bytes | None]:
+    """The six observation JPEGs of row `r` of a row group read with `table_columns`, None where masked.
+
+    Works for every sample layout this package writes or has written: `obs_jpeg_0..5` columns (masked
+    slots b"" or null) and the frame-once layout (a row-group frame pool indexed per slot).
+    """
+    if "obs_frame" in cols:
+        pool, idx = cols["frames"], cols["obs_frame"][r]
+        return [pool[int(i)] if i >= 0 else None for i in idx]
+    return [cols[f"obs_jpeg_{k}"][r] or None for k in range(OBS_SLOTS)]
