@@ -1,5 +1,7 @@
 """Benchmark: shard write/read against bare pyarrow (the limit) and webdataset (the field's usual
-choice), and the PyTorch loader with JPEG decoding against decoding the same JPEGs alone.
+choice), the PyTorch loader with JPEG decoding against decoding the same JPEGs alone, and the two
+sample layouts against each other: v1 (six JPEG columns in every row) and v2 (each frame once per row
+group, the default since issue 13): bytes per sample and loader samples/s for both.
 
     .venv/bin/python bench/shards.py [--samples N] [--workers 2]
 
@@ -33,7 +35,8 @@ from socnav_data.samples import SampleSpec, build_samples  # noqa: E402
 from socnav_data.schemas import arrow_schema, binary_fields  # noqa: E402
 from socnav_data.synthetic import WalkSpec, make_episode  # noqa: E402
 
-SCHEMA = "sample.point_goal.v1"
+SCHEMA = "sample.point_goal.v1"  # the bare-pyarrow and webdataset comparisons take the wide rows
+LAYOUTS = {"v1 per-sample": "sample.point_goal.v1", "v2 frames-once": "sample.point_goal.v2"}
 ROWS_PER_FILE, ROW_GROUP = 1000, 100
 
 
@@ -56,14 +59,14 @@ def timed(fn) -> float:
 
 
 # -- writers --------------------------------------------------------------------------------------
-def write_ours(rows, out: Path) -> None:
-    w = ShardWriter(out, "sim", "train", SCHEMA, ROWS_PER_FILE, ROW_GROUP)
+def write_ours(rows, out: Path, schema: str = SCHEMA) -> None:
+    w = ShardWriter(out, "sim", "train", schema, ROWS_PER_FILE, ROW_GROUP)
     for r in rows:
         w.write(r)
     files = [f.__dict__ for f in w.close()]
     total = sum(f["samples"] for f in files)
     write_manifest(out, {
-        "stage": "bench", "kind": SCHEMA, "config": {}, "config_hash": sha256_text(canonical_json({})), "inputs": [],
+        "stage": "bench", "kind": schema, "config": {}, "config_hash": sha256_text(canonical_json({})), "inputs": [],
         "inputs_digest": "0" * 64, "files": files, "counts": {"total": total}, "skipped": [],
     })
 
@@ -80,7 +83,7 @@ def _wds_sample(r: dict, binary: list[str]) -> dict:
     meta = {k: v for k, v in r.items() if k not in binary}
     s = {"__key__": r["key"].replace("/", "_"), "json": json.dumps(meta).encode()}
     for k, name in enumerate(binary):
-        s[f"obs{k}.jpg"] = r[name]
+        s[f"obs{k}.jpg"] = r[name] or b""
     return s
 
 
@@ -227,7 +230,7 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="socnav-bench-"))
     try:
         rows = make_rows(args.samples, tmp)
-        mb = sum(len(r[b]) for r in rows for b in binary_fields(SCHEMA)) / 1e6
+        mb = sum(len(r[b] or b"") for r in rows for b in binary_fields(SCHEMA)) / 1e6
         print(f"{len(rows)} samples, {mb:.1f} MB of JPEG, {ROWS_PER_FILE} rows/file, {ROW_GROUP} rows/row group")
         results: dict[str, dict[str, float]] = {}
         for name, write, read in (("socnav", write_ours, read_ours), ("pyarrow", write_pyarrow, read_pyarrow),
@@ -259,6 +262,20 @@ def main() -> int:
         print(f"decode into fresh shared-memory batches ({args.workers} processes) {delivery:.0f} samples/s "
               f"(the loader's delivery limit: decode plus handing pixels to another process)")
         checks.append(("loader (batched) / delivery", batched / delivery, 0.8))
+        layouts = {}
+        for label, schema in LAYOUTS.items():
+            out = tmp / f"layout-{schema}"
+            w = timed(lambda out=out, schema=schema: write_ours(rows, out, schema))
+            size = sum(f.stat().st_size for f in out.rglob("*.parquet"))
+            rate = max(loader_rate(out, args.workers, True) for _ in range(args.repeats))
+            layouts[label] = {"bytes": size / len(rows), "write": len(rows) / w, "loader": rate}
+        print(f"{'layout':16s}{'bytes/sample':>14s}{'write/s':>10s}{'loader/s':>10s}")
+        for label, r in layouts.items():
+            print(f"{label:16s}{r['bytes']:14.0f}{r['write']:10.0f}{r['loader']:10.0f}")
+        v1, v2 = layouts["v1 per-sample"], layouts["v2 frames-once"]
+        print(f"v2 stores {v1['bytes'] / v2['bytes']:.2f}x fewer bytes per sample than v1")
+        checks.append(("loader v2 / v1 (batched)", v2["loader"] / v1["loader"], 0.95))
+        checks.append(("bytes v1 / v2", v1["bytes"] / v2["bytes"], 3.0))
         ok = True
         for label, ratio, target in checks:
             met = ratio >= target

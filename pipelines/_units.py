@@ -22,7 +22,7 @@ from typing import Any
 from socnav_data.engine import run_items
 from socnav_data.episode import find_episodes
 from socnav_data.errors import EpisodeError, SocnavError
-from socnav_data.io.shards import ShardWriter, iter_row_groups, row_group_sizes
+from socnav_data.io.shards import ShardWriter, expand_frames, iter_row_groups, row_group_sizes
 from socnav_data.manifest import tree_digest
 
 log = logging.getLogger(__name__)
@@ -117,7 +117,7 @@ def merge_units(groups: Iterable[tuple[tuple[str, str], list[dict[str, Any]]]], 
         writer = ShardWriter(staging, family, split, schema, rows_per_file, row_group_rows)
         for e in members:
             for table in iter_row_groups(unit_path(units_dir, e)):
-                writer.write_table(table)
+                writer.write_table(expand_frames(table))  # re-pooled per output row group
         files.extend({"path": f.path, "family": f.family, "split": f.split, "samples": f.samples, "sha256": f.sha256,
                       "bytes": f.bytes} for f in writer.close())
     return files

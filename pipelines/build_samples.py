@@ -15,7 +15,7 @@ import shutil
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from socnav_data.config import PositiveInt, raise_problems
 from socnav_data.episode import read_episode
@@ -23,7 +23,7 @@ from socnav_data.errors import NoSamplesError, SocnavError
 from socnav_data.io.shards import write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, write_json_atomic, write_manifest
 from socnav_data.pose_checks import PoseChecks, drop_across_jumps, pose_jump_spans
-from socnav_data.samples import GOAL_POLICIES, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
+from socnav_data.samples import GOAL_POLICIES, LAYOUTS, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
 
@@ -43,11 +43,21 @@ class Config:
     poses: PoseChecks = field(default_factory=PoseChecks)
     rows_per_file: PositiveInt = 1000
     row_group_rows: PositiveInt = 100
+    # "frames_once" (sample.point_goal.v2): each frame stored once per row group, the samples index it;
+    # "per_sample" (v1): six JPEG columns in every row (what per-row image tools such as Hugging Face's
+    # `Image()` feature want), ~5x the bytes. bench/shards.py measures both.
+    layout: Literal["frames_once", "per_sample"] = "frames_once"
+
+    @property
+    def schema(self) -> str:
+        """The schema of the shards this config writes."""
+        return LAYOUTS[self.layout]
 
     def __post_init__(self) -> None:
         schema = load_schema(SAMPLE_SCHEMA)
         s = self.samples
         checks = [
+            (self.layout in LAYOUTS, "layout", f"'{self.layout}' is not one of {sorted(LAYOUTS)}"),
             (s.history + 1 == schema["x-history"] and s.future == schema["x-future"], "samples.history/future",
              f"{SAMPLE_SCHEMA} holds {schema['x-history']} observations and {schema['x-future']} waypoints "
              "(other horizons need a new sample schema version)"),
@@ -83,6 +93,7 @@ class _Unit:
     spec: SampleSpec
     row_group_rows: int
     checks: PoseChecks
+    schema: str = SAMPLE_SCHEMA
 
 
 def _build_unit(unit: _Unit) -> dict[str, Any]:
@@ -99,7 +110,7 @@ def _build_unit(unit: _Unit) -> dict[str, Any]:
             yield rec
 
     out = Path(unit.out_path)
-    n = write_rows_streaming(out, rows(), SAMPLE_SCHEMA, unit.row_group_rows)
+    n = write_rows_streaming(out, rows(), unit.schema, unit.row_group_rows)
     info = {
         "episode_id": ep.meta.id,
         "family": ep.meta.family,
@@ -163,7 +174,8 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     units_dir.mkdir(parents=True, exist_ok=True)
 
     def unit(e: dict[str, Any], path: Path) -> _Unit:
-        return _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows, cfg.poses)
+        return _Unit(str(e["dir"]), str(path), splits[e["recording_id"]], cfg.samples, cfg.row_group_rows, cfg.poses,
+                     cfg.schema)
 
     infos, unit_skips, reused = run_units(_build_unit, entries, units_dir, unit, workers=workers, progress=progress)
     skipped += unit_skips
@@ -172,7 +184,7 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
         info = infos.get(e["id"])
         if info and info["samples"] > 0:
             groups.setdefault((info["family"], info["split"]), []).append(e)
-    files = merge_units(sorted(groups.items()), units_dir, staging, SAMPLE_SCHEMA, cfg.rows_per_file, cfg.row_group_rows)
+    files = merge_units(sorted(groups.items()), units_dir, staging, cfg.schema, cfg.rows_per_file, cfg.row_group_rows)
     manifest = _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped)
     if manifest["counts"]["total"] == 0:
         shutil.rmtree(staging, ignore_errors=True)  # an empty dataset is refused, never written
@@ -229,7 +241,7 @@ def _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped) ->
     counts.update({k: dict(sorted(v.items())) for k, v in by.items()})
     return {
         "stage": STAGE,
-        "kind": SAMPLE_SCHEMA,
+        "kind": cfg.schema,
         "config": config_dict(cfg),
         "config_hash": chash,
         "inputs": inputs_list,

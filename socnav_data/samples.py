@@ -36,8 +36,10 @@ from .errors import ConfigError, EpisodeError, FrameError, FrameSizeError
 from .geometry import NS_PER_S, Pose2D, stationary_spans, to_robot_frame, wrap_angle
 from .io.images import encode_jpeg, resize_geometry, resize_rgb
 from .io.jpeg import decode_rgb
+from .schemas import POINT_GOAL_V1, POINT_GOAL_V2
 
-SAMPLE_SCHEMA = "sample.point_goal.v1"
+SAMPLE_SCHEMA = POINT_GOAL_V2  # what build_samples writes by default (rows are built in v1's wide form)
+LAYOUTS = {"frames_once": POINT_GOAL_V2, "per_sample": POINT_GOAL_V1}
 GOAL_POLICIES = ("path_distance", "time_ahead")
 FRAME_CHECKS = ("decode", "header")
 
@@ -425,8 +427,9 @@ def episode_map_id(ep: Episode) -> str | None:
 
 def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate | None = None,
                spec: SampleSpec | None = None) -> Iterator[dict]:
-    """Shard rows (schema `sample.point_goal.v1`), observations as the stored JPEG bytes (of frames
-    `gate` admitted: the windows step checked them), or resized to `spec.image_size`."""
+    """Shard rows in the wide form (schema `sample.point_goal.v1`; the shard writer pools them into
+    v2's frame-once layout), observations as the stored JPEG bytes (of frames `gate` admitted: the
+    windows step checked them) or resized to `spec.image_size`; None where a slot is masked."""
     m = ep.meta
     gate = gate if gate is not None else FrameGate(ep, BuildStats())
     size = spec.image_size if spec is not None else None
@@ -470,7 +473,7 @@ def to_records(ep: Episode, split: str, items: Iterator[Window], gate: FrameGate
             "map_yaw_rad": float(wrap_angle(w.origin.yaw_rad)) if map_id else None,
         }
         for k, fi in enumerate(w.frame_idx):
-            rec[f"obs_jpeg_{k}"] = gate.sized(int(fi), size, quality) if fi >= 0 and gate.usable(int(fi)) else b""
+            rec[f"obs_jpeg_{k}"] = gate.sized(int(fi), size, quality) if fi >= 0 and gate.usable(int(fi)) else None
         yield rec
 
 

@@ -19,6 +19,12 @@ import pyarrow as pa
 
 from .errors import ConfigError, SchemaError
 
+# Point-goal sample layouts: v1 copies six JPEG columns into every row; v2 (written by default) stores
+# each frame once per row group. Readers take both (`io.shards.row_jpegs`).
+POINT_GOAL_V1 = "sample.point_goal.v1"
+POINT_GOAL_V2 = "sample.point_goal.v2"
+POINT_GOAL_KINDS = (POINT_GOAL_V1, POINT_GOAL_V2)
+
 _ARROW_SCALARS = {
     "int32": pa.int32(),
     "int64": pa.int64(),
@@ -137,9 +143,10 @@ def _arrow_type(prop: dict[str, Any]) -> pa.DataType:
 
 
 def allows_null(prop: dict[str, Any]) -> bool:
-    """Whether a property's JSON type admits null (an optional value: its column may hold nulls)."""
+    """Whether a property admits null (an optional value: its column may hold nulls): a JSON type list
+    with "null", or `x-nullable` on a binary property (which has no JSON type)."""
     typ = prop.get("type")
-    return isinstance(typ, list) and "null" in typ
+    return (isinstance(typ, list) and "null" in typ) or bool(prop.get("x-nullable"))
 
 
 
@@ -147,7 +154,8 @@ def allows_null(prop: dict[str, Any]) -> bool:
 def arrow_schema(name: str) -> pa.Schema:
     """The Arrow schema of a shard of records `name`, in the JSON Schema's property order."""
     schema = load_schema(name)
-    required = set(schema.get("required", [])) | set(binary_fields(name))
+    props = schema["properties"]
+    required = set(schema.get("required", [])) | {b for b in binary_fields(name) if not allows_null(props[b])}
     fields = [
         pa.field(key, _arrow_type(prop), nullable=key not in required or allows_null(prop))
         for key, prop in schema["properties"].items()

@@ -22,7 +22,7 @@ from .errors import ConfigError
 from .schemas import allows_null, load_schema
 
 # Keywords that carry no constraint on values, or that the Arrow schema enforces by itself.
-_INERT = {"description", "title", "type", "x-arrow", "contentMediaType", "$comment"}
+_INERT = {"description", "title", "type", "x-arrow", "x-nullable", "contentMediaType", "$comment"}
 _SUPPORTED = _INERT | {"enum", "const", "pattern", "minLength", "maxLength", "minimum", "maximum",
                        "exclusiveMinimum", "exclusiveMaximum", "items", "minItems", "maxItems"}
 

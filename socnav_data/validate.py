@@ -44,7 +44,7 @@ from .io.shards import SHARD_SUFFIX, column_numpy, open_shard
 from .manifest import MANIFEST_NAME, canonical_json, read_manifest, sha256_file, sha256_text
 from .pose_checks import PoseChecks, slot_jumps
 from .samples import SampleSpec
-from .schemas import arrow_schema, binary_fields, load_schema
+from .schemas import POINT_GOAL_KINDS, arrow_schema, binary_fields, load_schema
 from .splits import overlapping_recordings
 from .table_checks import table_checker
 
@@ -52,7 +52,7 @@ IMAGE_MODES = ("decode", "header", "none")
 MAX_REACH_M = 1.0e5  # no waypoint, history position or goal lies 100 km from its robot
 POINT_GOAL = "sample.point_goal.v1"
 TRAVERSABILITY = "sample.traversability.v1"
-ROW_SCHEMAS = (POINT_GOAL, TRAVERSABILITY)
+ROW_SCHEMAS = (*POINT_GOAL_KINDS, TRAVERSABILITY)
 
 
 @dataclass(frozen=True)
@@ -402,7 +402,7 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
             continue  # reported per polygon, with its index, by _traversability_problems
         for row in v.rows:
             add(Problem(rel, keys[int(row)], v.field, v.message))
-    if task.schema_name == POINT_GOAL:
+    if task.schema_name in POINT_GOAL_KINDS:
         extra = _semantic_problems(table, keys) + _plausibility_problems(table, task.limits)
     elif task.schema_name == TRAVERSABILITY:
         extra = _traversability_problems(table, keys)
@@ -425,12 +425,14 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
     for k, col in (("by_family", "family"), ("by_dataset", "dataset"), ("by_split", "split"), ("by_tag", "tags")):
         if col in names:
             rep.counts[k].update(_count(table, col))
-    slots = [b for b in binary if b in names]
-    mask = np.asarray(table.column("history_mask").to_pylist(), dtype=bool) if "history_mask" in names else None
+    mask = column_numpy(table.column("history_mask")).astype(bool) if "history_mask" in names else None
     size = None
     if {"image_width", "image_height"} <= names:
         size = list(zip(table.column("image_height").to_pylist(), table.column("image_width").to_pylist(), strict=True))
-    for name in slots:
+    if {"obs_frame", "frames"} <= names:
+        _pool_problems(task, rel, table, keys, mask, size, add)
+        return
+    for name in [b for b in binary if b in names]:
         slot = binary.index(name)
         col = table.column(name).to_pylist()
         for row, data in enumerate(col):
@@ -441,19 +443,58 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
                 continue
             if not data:
                 add(Problem(rel, keys[row], name, "image missing for an unmasked slot"))
-            elif task.images == "none":
-                continue
-            elif task.images == "header" and not looks_like_jpeg(data):
-                add(Problem(rel, keys[row], name, "not a complete JPEG (markers missing)"))
-            elif task.images == "decode":
-                try:
-                    img = decode_rgb(data)
-                except ImageError:
-                    add(Problem(rel, keys[row], name, f"JPEG does not decode ({len(data)} bytes, strict libjpeg-turbo)"))
-                    continue
-                if size is not None and img.shape[:2] != tuple(size[row]):
-                    add(Problem(rel, keys[row], name,
-                                f"image is {img.shape[1]}x{img.shape[0]}, row says {size[row][1]}x{size[row][0]}"))
+            else:
+                _image_problem(task, rel, keys[row], name, data, size[row] if size is not None else None, add)
+
+
+def _image_problem(task, rel: str, key: str | None, name: str, data: bytes, size: tuple[int, int] | None, add) -> None:
+    """Check one stored JPEG as `task.images` says: markers ("header") or a strict decode and its size."""
+    if task.images == "none":
+        return
+    if task.images == "header":
+        if not looks_like_jpeg(data):
+            add(Problem(rel, key, name, "not a complete JPEG (markers missing)"))
+        return
+    try:
+        img = decode_rgb(data)
+    except ImageError:
+        add(Problem(rel, key, name, f"JPEG does not decode ({len(data)} bytes, strict libjpeg-turbo)"))
+        return
+    if size is not None and img.shape[:2] != tuple(size):
+        add(Problem(rel, key, name, f"image is {img.shape[1]}x{img.shape[0]}, row says {size[1]}x{size[0]}"))
+
+
+def _pool_problems(task, rel, table, keys, mask, size, add) -> None:
+    """The frame-once layout (v2) of one row group: every slot index inside the row group's pool,
+    -1 exactly where the slot is masked, each pooled frame first used by the row that adds it (so
+    none is orphaned), and each frame checked once (decoded once; its size against every row using it)."""
+    owner = np.repeat(np.arange(table.num_rows), pc.list_value_length(table.column("frames").combine_chunks())
+                      .to_numpy(zero_copy_only=False))
+    pool = table.column("frames").combine_chunks().flatten().to_pylist()
+    index = column_numpy(table.column("obs_frame")).astype(np.int64)
+    first_use = np.full(len(pool), -1)
+    for row in range(table.num_rows):
+        for slot in range(index.shape[1]):
+            i = int(index[row, slot])
+            masked = mask is not None and mask.ndim == 2 and not mask[row, slot]
+            where = f"obs_frame[{slot}]"
+            if i < -1 or i >= len(pool):
+                add(Problem(rel, keys[row], where, f"index {i} outside the row group's frame pool (0..{len(pool) - 1})"))
+            elif masked and i >= 0:
+                add(Problem(rel, keys[row], where, "masked slot refers to a frame"))
+            elif not masked and i < 0:
+                add(Problem(rel, keys[row], where, "image missing for an unmasked slot"))
+            elif i >= 0:
+                if first_use[i] < 0:
+                    first_use[i] = row
+                    if owner[i] != row:
+                        add(Problem(rel, keys[row], where, f"frame {i} is first used here but stored in row "
+                                    f"{keys[int(owner[i])]} (a row group's pool must follow first use)"))
+                    _image_problem(task, rel, keys[row], f"frames[{i}]", pool[i], size[row] if size else None, add)
+                elif size is not None and task.images == "decode" and tuple(size[row]) != tuple(size[int(first_use[i])]):
+                    add(Problem(rel, keys[row], where, f"frame {i} is shared with a row of another image size"))
+    for i in np.flatnonzero(first_use < 0):
+        add(Problem(rel, keys[int(owner[i])], "frames", f"frame {int(i)} of the row group's pool is used by no slot"))
 
 
 def validate(
@@ -497,7 +538,7 @@ def validate(
             problems.append(Problem(MANIFEST_NAME, None, exc.field, exc.reason))
     else:
         raise SocnavError(path, None, "no such file or folder", "give a dataset folder or a .parquet shard")
-    schema_name = schema_name or POINT_GOAL
+    schema_name = schema_name or (_own_schema(root / rels[0]) if rels else None) or POINT_GOAL
     if manifest is not None and manifest.get("kind") == "trajectory.v1":  # plan_trajectories output
         from .sim.check import validate_trajectories
 

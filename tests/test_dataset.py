@@ -24,6 +24,7 @@ from torch.utils.data import DataLoader, get_worker_info
 from pipelines import build_samples
 from socnav_data.errors import ConfigError
 from socnav_data.io.images import decode_jpeg, resize_rgb
+from socnav_data.io.shards import expand_frames, read_wide
 from socnav_data.manifest import MANIFEST_NAME
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
@@ -72,7 +73,7 @@ def stored(root) -> Stored:
     for path in files:
         pf = pq.ParquetFile(root / path)
         for g in range(pf.num_row_groups):
-            for row in pf.read_row_group(g).to_pylist():
+            for row in expand_frames(pf.read_row_group(g)).to_pylist():
                 order.append(row["key"])
                 rows[row["key"]] = row
                 unit_of[row["key"]] = (path, g)
@@ -388,7 +389,7 @@ def test_decode_false_returns_the_stored_jpeg_bytes(root, stored):
         assert len(it["obs_jpeg"]) == HISTORY
         for s, data in enumerate(it["obs_jpeg"]):
             assert isinstance(data, bytes)
-            assert data == row[f"obs_jpeg_{s}"]
+            assert data == (row[f"obs_jpeg_{s}"] or b"")
             assert bool(data) == bool(it["history_mask"][s])
             empty += not data
     assert empty > 0
@@ -581,7 +582,7 @@ def mixed_root(tmp_path_factory) -> Path:
 def mixed_rows(mixed_root) -> dict[str, dict]:
     rows = {}
     for path in sorted(mixed_root.rglob("*.parquet")):
-        rows.update({r["key"]: r for r in pq.read_table(path).to_pylist()})
+        rows.update({r["key"]: r for r in read_wide(path).to_pylist()})
     assert {(r["image_height"], r["image_width"]) for r in rows.values()} == {SMALL_HW, BIG_HW}
     return rows
 

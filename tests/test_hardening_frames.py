@@ -29,6 +29,7 @@ from socnav_data.episode import read_episode
 from socnav_data.errors import EpisodeError, FrameOutsideError
 from socnav_data.io.images import ImageError, decode_jpeg, encode_jpeg, encode_png
 from socnav_data.io.jpeg import check_jpeg
+from socnav_data.io.shards import read_wide
 from socnav_data.logs.presets import presets
 from socnav_data.logs.synthetic_logs import BagSpec, damage_jpeg, write_bag
 from socnav_data.samples import BuildStats, SampleSpec
@@ -48,7 +49,7 @@ def _copy(episodes_dir: Path, tmp_path: Path, name: str = "walk_a0") -> Path:
 
 
 def _rows(ds: Path) -> list[dict]:
-    return [r for f in sorted(ds.rglob("*.parquet")) for r in pq.read_table(f).to_pylist()]
+    return [r for f in sorted(ds.rglob("*.parquet")) for r in read_wide(f).to_pylist()]
 
 
 def _anchor_frame(ep_dir: Path) -> tuple[int, int]:

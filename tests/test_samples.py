@@ -60,7 +60,7 @@ def test_masks_not_repeats_at_episode_ends(tmp_path):
     recs = {r["key"]: r for r in build_samples(ep, SampleSpec(), "train")}
     first = recs["ep/000000"]
     assert first["history_mask"] == [False] * 5 + [True]
-    assert all(first[f"obs_jpeg_{k}"] == b"" for k in range(5)) and first["obs_jpeg_5"]
+    assert all(first[f"obs_jpeg_{k}"] is None for k in range(5)) and first["obs_jpeg_5"]
     assert first["history_xy_m"][:5] == [[0.0, 0.0]] * 5
     assert "history_padded" in first["tags"]
     last = recs["ep/000010"]  # 2 s before the end: 2 future waypoints exist, 3 are masked

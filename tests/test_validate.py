@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pyarrow as pa
@@ -50,7 +51,9 @@ def built(tmp_path_factory) -> Path:
     for seed, rec in enumerate(RECORDINGS):
         make_episode(episodes, f"ep_{rec}", seed=seed, spec=WALK, recording_id=rec)
     out = root / "samples"
-    build_samples.run(build_samples.PRESETS["small"], [episodes], out, progress=False)
+    # The v1 layout (six JPEG columns): its cells are corrupted one by one below; the frame-once layout
+    # (v2, the default) has its own tests in test_validate_frames_once.py.
+    build_samples.run(replace(build_samples.PRESETS["small"], layout="per_sample"), [episodes], out, progress=False)
     return out
 
 

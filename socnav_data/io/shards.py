@@ -4,6 +4,11 @@ A shard is `{family}/{split}-{index:05d}.parquet`: about 1,000 rows per file in 
 100, JPEG columns stored uncompressed (they are compressed already) and without statistics, the
 other columns zstd-compressed. Files are written to a temporary name, fsynced and renamed, so a file
 with the final name is always complete.
+
+Point-goal rows are built, checked and merged in their *wide* form (`sample.point_goal.v1`: six JPEG
+columns per row) and written, by default, in the frame-once form (`sample.point_goal.v2`): each row
+group is pooled on its own (`pool_frames`), so every row group stays self-contained. `expand_frames`
+turns a v2 row group back into the wide form, `row_jpegs` reads a row's frames from either.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import pyarrow.parquet as pq
 
 from ..errors import ShardError
 from ..manifest import sha256_file
-from ..schemas import arrow_schema, binary_fields, record_problems
+from ..schemas import POINT_GOAL_V1, POINT_GOAL_V2, arrow_schema, binary_fields, record_problems
 from ..table_checks import table_checker
 
 SHARD_SUFFIX = ".parquet"
@@ -68,12 +73,71 @@ def _tmp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp")
 
 
+OBS_SLOTS = 6  # o_{t-5} .. o_t
+OBS_COLUMNS = [f"obs_jpeg_{k}" for k in range(OBS_SLOTS)]
+
+
+def row_form(schema_name: str) -> str:
+    """The schema rows of `schema_name` are built and checked in (v2 files take v1's wide rows)."""
+    return POINT_GOAL_V1 if schema_name == POINT_GOAL_V2 else schema_name
+
+
+def pool_frames(table: pa.Table) -> pa.Table:
+    """One row group of wide point-goal rows (`obs_jpeg_0..5`, masked slots null or b"") -> the
+    frame-once form: `obs_frame` [6] int32 indexes the row group's frame pool (-1 masked), `frames`
+    holds the JPEGs each row adds to it. Equal JPEG bytes are one frame. Deterministic.
+    """
+    slots = [table.column(c).to_pylist() for c in OBS_COLUMNS]
+    index = np.full((table.num_rows, OBS_SLOTS), -1, dtype=np.int32)
+    pool: dict[bytes, int] = {}
+    added: list[list[bytes]] = []
+    for r in range(table.num_rows):
+        new: list[bytes] = []
+        for k in range(OBS_SLOTS):
+            data = slots[k][r]
+            if not data:
+                continue
+            i = pool.get(data)
+            if i is None:
+                i = pool[data] = len(pool)
+                new.append(data)
+            index[r, k] = i
+        added.append(new)
+    out = table.drop_columns(OBS_COLUMNS)
+    out = out.append_column("obs_frame", pa.FixedSizeListArray.from_arrays(pa.array(index.ravel(), pa.int32()), OBS_SLOTS))
+    out = out.append_column("frames", pa.array(added, pa.list_(pa.binary())))
+    return out.cast(arrow_schema(POINT_GOAL_V2))
+
+
+def expand_frames(table: pa.Table) -> pa.Table:
+    """A row group of the frame-once form -> wide rows (`obs_jpeg_0..5`, null where masked); any
+    other table as it is."""
+    if "obs_frame" not in table.column_names:
+        return table
+    pool = table.column("frames").combine_chunks().flatten()
+    index = column_numpy(table.column("obs_frame"))
+    out = table.drop_columns(["obs_frame", "frames"])
+    for k, name in enumerate(OBS_COLUMNS):
+        out = out.append_column(name, pool.take(pa.array(index[:, k], pa.int32(), mask=index[:, k] < 0)))
+    return out.cast(arrow_schema(POINT_GOAL_V1))
+
+
+def _row_groups(table: pa.Table, schema_name: str, row_group_rows: int) -> Iterator[pa.Table]:
+    """`table` (rows of `row_form(schema_name)`) cut into the row groups of a file of `schema_name`."""
+    for start in range(0, table.num_rows, row_group_rows):
+        part = table.slice(start, row_group_rows)
+        yield pool_frames(part) if schema_name == POINT_GOAL_V2 else part
+
+
 def write_table_tmp(table: pa.Table, path: Path, schema_name: str, row_group_rows: int) -> Path:
-    """Encode `table` as Parquet into the temporary name of `path` (see `commit_file`)."""
+    """Encode `table` (rows of `row_form(schema_name)`) as a Parquet file of `schema_name` into the
+    temporary name of `path` (see `commit_file`), one row group per `row_group_rows` rows."""
     tmp = _tmp_name(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        pq.write_table(table, tmp, row_group_size=row_group_rows, **_write_options(schema_name))
+        with pq.ParquetWriter(tmp, arrow_schema(schema_name), **_write_options(schema_name)) as writer:
+            for part in _row_groups(table, schema_name, row_group_rows):
+                writer.write_table(part, row_group_size=max(part.num_rows, 1))
     except (OSError, pa.ArrowException) as exc:
         tmp.unlink(missing_ok=True)
         raise ShardError(path, None, f"cannot write shard: {exc}") from exc
@@ -123,6 +187,7 @@ def rows_to_table(rows: list[dict[str, Any]], schema_name: str) -> pa.Table:
 class ShardWriter:
     """Collect rows of one (family, split) and write them in files of `rows_per_file`.
 
+    Rows arrive in `row_form(schema_name)` (a v2 file takes wide v1 rows and pools each row group).
     Rows (dicts via `write`, or Arrow tables already checked via `write_table`) must arrive in their
     final order (sorted by key). Dict rows are converted and checked a file at a time (one vectorised
     pass); a bad row raises `ShardError` naming its key and fields. A file is encoded on one
@@ -145,7 +210,8 @@ class ShardWriter:
         self.folder = Path(folder)
         self.family, self.split = family, split
         self.schema_name = schema_name
-        self.schema = arrow_schema(schema_name)
+        self.row_schema = row_form(schema_name)
+        self.schema = arrow_schema(self.row_schema)
         self.rows_per_file, self.row_group_rows = rows_per_file, row_group_rows
         self.validate = validate
         self._rows: list[dict[str, Any]] = []
@@ -190,7 +256,7 @@ class ShardWriter:
         if self._rows:
             rows, self._rows = self._rows, []
             if self.validate:
-                table = rows_to_table(rows, self.schema_name)
+                table = rows_to_table(rows, self.row_schema)
             else:
                 table = pa.Table.from_pylist(rows, schema=self.schema)
             self._add_table(table)
@@ -237,11 +303,13 @@ class ShardWriter:
 def write_rows_streaming(
     path: Path, rows: Iterator[dict[str, Any]], schema_name: str, row_group_rows: int = 100
 ) -> int:
-    """Check and write rows to one Parquet file, one row group at a time (memory: one row group).
+    """Check and write rows (of `row_form(schema_name)`) to one Parquet file of `schema_name`, one row
+    group at a time (memory: one row group).
 
     Written to a temporary name and renamed. Returns the number of rows written.
     """
     schema = arrow_schema(schema_name)
+    rows_schema = row_form(schema_name)
     tmp = _tmp_name(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n = 0
@@ -251,10 +319,12 @@ def write_rows_streaming(
             for rec in rows:
                 batch.append(rec)
                 if len(batch) >= row_group_rows:
-                    writer.write_table(rows_to_table(batch, schema_name))
+                    for part in _row_groups(rows_to_table(batch, rows_schema), schema_name, row_group_rows):
+                        writer.write_table(part)
                     n, batch = n + len(batch), []
             if batch:
-                writer.write_table(rows_to_table(batch, schema_name))
+                for part in _row_groups(rows_to_table(batch, rows_schema), schema_name, row_group_rows):
+                    writer.write_table(part)
                 n += len(batch)
         _fsync(tmp)
         os.replace(tmp, path)
@@ -314,10 +384,14 @@ def column_numpy(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
 
 
 def table_columns(table: pa.Table) -> dict[str, Any]:
-    """A row group as columns: numpy arrays for numbers and fixed-size lists, Python lists otherwise."""
+    """A row group as columns: numpy arrays for numbers and fixed-size lists, Python lists otherwise;
+    the frame pool of the frame-once layout (`frames`) as one flat list of JPEGs (see `row_jpegs`)."""
     out: dict[str, Any] = {}
     for name, col in zip(table.column_names, table.columns, strict=True):
         typ = col.type
+        if name == "frames" and "obs_frame" in table.column_names:
+            out[name] = col.combine_chunks().flatten().to_pylist()
+            continue
         if pa.types.is_fixed_size_list(typ) or pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_boolean(typ):
             out[name] = column_numpy(col)
         else:
@@ -332,11 +406,21 @@ def read_columns(path: Path, columns: list[str]) -> dict[str, list[Any]]:
 
 
 def read_rows(path: Path, rows: list[int]) -> list[dict[str, Any]]:
-    """Rows of one shard by index, as dicts."""
-    return open_shard(path).read().take(pa.array(rows, pa.int64())).to_pylist()
-
-
-OBS_SLOTS = 6  # o_{t-5} .. o_t
+    """Rows of one shard by index, as dicts (point-goal rows in the wide form, `obs_jpeg_0..5`); only
+    the row groups holding them are read."""
+    pf = open_shard(path)
+    sizes = [pf.metadata.row_group(i).num_rows for i in range(pf.num_row_groups)]
+    starts = np.cumsum([0, *sizes])
+    bad = [r for r in rows if not 0 <= r < starts[-1]]
+    if bad:
+        raise ShardError(path, None, f"rows {bad[:5]} out of range (the file has {int(starts[-1])} rows)")
+    out: dict[int, dict[str, Any]] = {}
+    for g in sorted({int(np.searchsorted(starts, r, side="right") - 1) for r in rows}):
+        table = expand_frames(pf.read_row_group(g))
+        for r in rows:
+            if starts[g] <= r < starts[g + 1]:
+                out[r] = table.slice(r - int(starts[g]), 1).to_pylist()[0]
+    return [out[r] for r in rows]
 
 
 def row_jpegs(cols: dict[str, Any], r: int) -> list[bytes | None]:
@@ -349,3 +433,11 @@ def row_jpegs(cols: dict[str, Any], r: int) -> list[bytes | None]:
         pool, idx = cols["frames"], cols["obs_frame"][r]
         return [pool[int(i)] if i >= 0 else None for i in idx]
     return [cols[f"obs_jpeg_{k}"][r] or None for k in range(OBS_SLOTS)]
+
+
+def read_wide(path: Path) -> pa.Table:
+    """A whole shard with point-goal rows in the wide form (`obs_jpeg_0..5`); for small files and tests
+    (it holds the file in memory: stream with `iter_row_groups` + `expand_frames` otherwise)."""
+    pf = open_shard(path)
+    tables = [expand_frames(pf.read_row_group(g)) for g in range(pf.num_row_groups)]
+    return pa.concat_tables(tables) if tables else pf.schema_arrow.empty_table()

@@ -27,7 +27,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from ..errors import ConfigError
 from ..io.images import resize_geometry, resize_rgb_into, set_threads
 from ..io.jpeg import decode_rgb
-from ..io.shards import read_row_group, row_group_sizes, table_columns
+from ..io.shards import OBS_SLOTS, read_row_group, row_group_sizes, row_jpegs, table_columns
 from ..manifest import MANIFEST_NAME
 from ..splits import SPLITS
 
@@ -43,7 +43,6 @@ _ARRAYS = {
     "goal_xy_m": torch.float32,
     "goal_arrived": torch.bool,
 }
-_IMAGES = [f"obs_jpeg_{k}" for k in range(6)]
 FAMILIES = ("video", "real", "sim")  # the families the pipelines write (a manifest may name others)
 # Slots of the shared state tensor; then one slot per worker: the resume generation it last finished.
 _EPOCH, _START, _SEED, _SEEN_WORKERS, _SAVED_WORKERS, _GENERATION, _RESUMED_WORKERS, _LAST_START, _SLOTS = range(9)
@@ -88,7 +87,9 @@ class ShardDataset(IterableDataset):
             resize_rgb_into`). Frames already at that size are decoded straight into the output, as
             without it. Needs `decode`.
 
-    Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg`, a list of 6 bytes), the arrays of `_ARRAYS`
+    Reads both sample layouts (v1's six JPEG columns, v2's frame pool per row group).
+
+    Each item: `obs` uint8 [6, 3, H, W] (or `obs_jpeg`, a list of 6 bytes, b"" where masked), the arrays of `_ARRAYS`
     (float32 positions in metres, bool masks, int64 stamps), and `key`. Batched: the same with a
     leading batch dimension and `key` a list. `obs` is a channels-last view (memory [..., H, W, 3],
     as decoded): `obs.float()` or a conv layer takes it as it is. With `decode`, also what was done to
@@ -344,9 +345,9 @@ class ShardDataset(IterableDataset):
             out[name] = torch.tensor(cols[name][r], dtype=dtype)  # a copy: row-group arrays are read-only
         ids, pose = _map_columns(cols, [r])
         out["map_id"], out["map_pose"] = ids[0], pose[0]
-        jpegs = [cols[name][r] for name in _IMAGES]
+        jpegs = row_jpegs(cols, r)
         if not self.decode:
-            out["obs_jpeg"] = jpegs
+            out["obs_jpeg"] = [j or b"" for j in jpegs]
             return out
         src = int(cols["image_height"][r]), int(cols["image_width"][r])
         h, w = self.image_size or src
@@ -366,7 +367,7 @@ class ShardDataset(IterableDataset):
         out["map_id"] = [ids[0] for ids, _ in maps]
         out["map_pose"] = torch.stack([pose[0] for _, pose in maps])
         if not self.decode:
-            out["obs_jpeg"] = [[cols[name][r] for name in _IMAGES] for cols, r in refs]
+            out["obs_jpeg"] = [[j or b"" for j in row_jpegs(cols, r)] for cols, r in refs]
             return out
         srcs = [(int(cols["image_height"][r]), int(cols["image_width"][r])) for cols, r in refs]
         if self.image_size is None and len(set(srcs)) > 1:
@@ -374,18 +375,18 @@ class ShardDataset(IterableDataset):
             raise ConfigError(self.root, "image_height/image_width", f"batch mixes image sizes {sizes} (height, width)",
                               f"pass image_size=(H, W), e.g. image_size={sizes[0]}, to bring every frame to one size")
         h, w = self.image_size or srcs[0]
-        obs = _shared_uint8((n, len(_IMAGES), h, w, 3))
+        obs = _shared_uint8((n, OBS_SLOTS, h, w, 3))
         view = obs.numpy()
         crops, scales = np.empty((n, 4), dtype=np.float32), np.empty((n, 2), dtype=np.float32)
         scratch: dict[tuple[int, int], np.ndarray] = {}
         for i, (cols, r) in enumerate(refs):
-            crops[i], scales[i] = self._fill(view[i], [cols[name][r] for name in _IMAGES], out["key"][i], srcs[i], scratch)
+            crops[i], scales[i] = self._fill(view[i], row_jpegs(cols, r), out["key"][i], srcs[i], scratch)
         out["obs"] = obs.permute(0, 1, 4, 2, 3)
         out["obs_crop"], out["obs_scale"] = torch.from_numpy(crops), torch.from_numpy(scales)
         return out
 
     @staticmethod
-    def _fill(obs: np.ndarray, jpegs: list[bytes], key: str, src: tuple[int, int],
+    def _fill(obs: np.ndarray, jpegs: list[bytes | None], key: str, src: tuple[int, int],
               scratch: dict[tuple[int, int], np.ndarray]) -> tuple[tuple[float, ...], tuple[float, float]]:
         """Decode one sample's frames of source size `src` (height, width) into obs [6, H, W, 3].
 
@@ -412,8 +413,8 @@ class ShardDataset(IterableDataset):
         return (float(x0), float(y0), float(cw), float(ch)), (ow / cw, oh / ch)
 
     @staticmethod
-    def _decode_into(obs: np.ndarray, jpegs: list[bytes], key: str) -> None:
-        """Decode the present slots of one sample into obs [6, H, W, 3]; masked (empty) slots become 0."""
+    def _decode_into(obs: np.ndarray, jpegs: list[bytes | None], key: str) -> None:
+        """Decode the present slots of one sample into obs [6, H, W, 3]; masked (None) slots become 0."""
         for k, data in enumerate(jpegs):
             if data:
                 decode_rgb(data, out=obs[k], where=f"{key} obs_jpeg_{k}")
