@@ -39,9 +39,9 @@ from .io.images import encode_jpeg, encode_png, resize_rgb
 from .io.shards import iter_row_groups, open_shard, read_row_group, row_jpegs, table_columns
 from .manifest import MANIFEST_NAME, read_manifest
 from .plots import _tile, _top_down
+from .schemas import POINT_GOAL_KINDS
 
 SAMPLES_STAGE = "build_samples"
-SAMPLES_KIND = "sample.point_goal.v1"
 # CityWalker's benchmark (the paper's Table 1): share of test samples per scenario category.
 CITYWALKER_SHARES = {"turn": 0.08, "crossing": 0.12, "detour": 0.12, "proximity": 0.06, "crowd": 0.07, "other": 0.55}
 FAMILY_COLOURS = {"video": "#d9731a", "real": "#2c7fb8", "sim": "#31a354"}
@@ -75,9 +75,9 @@ def samples_manifest(dataset_dir: Path) -> dict[str, Any]:
         raise NotASamplesDatasetError(dataset_dir, None, f"no {MANIFEST_NAME}: not a dataset folder", hint)
     manifest = read_manifest(dataset_dir)
     stage, kind = manifest.get("stage"), manifest.get("kind")
-    if stage != SAMPLES_STAGE or kind != SAMPLES_KIND:
+    if stage != SAMPLES_STAGE or kind not in POINT_GOAL_KINDS:
         raise NotASamplesDatasetError(dataset_dir, "kind", f"written by stage {stage} (kind {kind}), not a "
-                                      f"{SAMPLES_STAGE} dataset of {SAMPLES_KIND}", hint)
+                                      f"{SAMPLES_STAGE} dataset of point-goal samples ({', '.join(POINT_GOAL_KINDS)})", hint)
     return manifest
 
 

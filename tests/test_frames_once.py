@@ -146,11 +146,17 @@ def test_an_index_outside_the_pool(ds):
 
 
 def test_an_unmasked_slot_without_a_frame_and_an_orphaned_frame(ds):
-    # Unlink a frame only one slot uses: that slot loses its image and the frame is left orphaned.
+    # Unlink every use of the pool's last frame: those slots lose their image, the frame is orphaned.
     index = np.array(pq.ParquetFile(ds / SHARD).read_row_group(0).column("obs_frame").to_pylist())
-    values, counts = np.unique(index[index >= 0], return_counts=True)
-    row, slot = map(int, np.argwhere(index == values[counts == 1][-1])[0])
-    _rewrite(ds, lambda t: _set_index(t, row, slot, -1))
+    uses = np.argwhere(index == index.max())
+    slot = int(uses[0][1])
+
+    def edit(t):
+        for row, k in uses:
+            t = _set_index(t, int(row), int(k), -1)
+        return t
+
+    _rewrite(ds, edit)
     msgs = _messages(ds)
     assert any(f"obs_frame[{slot}]" in m and "image missing for an unmasked slot" in m for m in msgs), msgs
     assert any("used by no slot" in m for m in msgs), msgs

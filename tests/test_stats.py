@@ -66,7 +66,7 @@ def _rows(folder: Path) -> dict[str, dict[str, np.ndarray]]:
         for table in iter_row_groups(folder / f["path"]):
             c = table_columns(table)
             for r in range(table.num_rows):
-                row = {k: (v[r] if not isinstance(v, list) or k != "frames" else None) for k, v in c.items()}
+                row = {k: v[r] for k, v in c.items() if k != "frames"}  # frames: the row group's pool
                 row["o_t"] = row_jpegs(c, r)[5]
                 cols.setdefault(row["family"], []).append(row)
     return cols
@@ -84,14 +84,14 @@ def _expected(rows: list[dict]) -> dict[str, np.ndarray]:
         out["history_xy_m"] += [r["history_xy_m"][k] for k in range(6) if hm[k]]
         out["future_xy_m"] += [r["future_xy_m"][k] for k in range(5) if fm[k]]
         valid_h = [k for k in range(6) if hm[k]]
-        out["history_step_m"] += [np.linalg.norm(r["history_xy_m"][b] - r["history_xy_m"][a])
-                                  for a, b in zip(valid_h, valid_h[1:])]
+        out["history_step_m"] += [np.hypot(*(r["history_xy_m"][b] - r["history_xy_m"][a]))
+                                  for a, b in zip(valid_h, valid_h[1:], strict=False)]
         prev_xy, prev_yaw, prev_t = np.zeros(2), 0.0, int(r["anchor_stamp_ns"])
         for k in range(5):
             if not fm[k]:
                 continue
             xy, yaw, t = r["future_xy_m"][k], float(r["future_yaw_rad"][k]), int(r["future_stamp_ns"][k])
-            step, dyaw, dt = float(np.linalg.norm(xy - prev_xy)), _wrap(yaw - prev_yaw), (t - prev_t) / 1e9
+            step, dyaw, dt = float(np.hypot(*(xy - prev_xy))), _wrap(yaw - prev_yaw), (t - prev_t) / 1e9
             out["future_step_m"].append(step)
             out["future_yaw_change_rad"].append(dyaw)
             if dt > 0:
@@ -161,11 +161,12 @@ def test_masked_entries_are_excluded(dataset, tmp_path):
     expected = _expected([r for fam in sorted(_rows(copy).values(), key=len) for r in fam])
     for name, spec in FEATURES.items():
         _check_block(got["features"][name]["all"], expected[name], spec.components is not None)
-    for name in ("history_xy_m", "future_xy_m", "future_step_m", "speed_mps"):
+    for name in ("history_xy_m", "future_xy_m", "future_step_m", "speed_mps", "future_yaw_change_rad"):
         block = got["features"][name]["all"]
         assert np.all(np.abs(block["max"]) < 100) and np.all(np.abs(block["min"]) < 100)
-    assert got["features"]["future_xy_m"]["all"]["count"] == compute_stats(dataset)["features"]["future_xy_m"]["all"]["count"] - int(
-        (~fm).sum() - (~np.array(pq.read_table(dataset / path.relative_to(copy)).column("future_mask").to_pylist())).sum())
+    before = compute_stats(dataset)["features"]["future_xy_m"]["all"]["count"]
+    assert got["features"]["future_xy_m"]["all"]["count"] == before - int(fm.size - fm.sum()) + int(
+        (~np.array(pq.read_table(dataset / path.relative_to(copy)).column("future_mask").to_pylist())).sum())
 
 
 def _close(a, b) -> None:
@@ -181,29 +182,30 @@ def _close(a, b) -> None:
         assert a == b
 
 
+def _assert_same(merged: dict, whole: dict) -> None:
+    assert merged["files"] == whole["files"]
+    for fam, rec in whole["state"]["by_family"].items():  # sketch buckets identical
+        for name, feat in rec["features"].items():
+            assert merged["state"]["by_family"][fam]["features"][name]["sketch"] == feat["sketch"]
+    for name in FEATURES:  # quantiles from identical sketches and exact min/max: identical
+        groups = [(whole["features"][name]["all"], merged["features"][name]["all"])]
+        groups += [(w, merged["features"][name]["by_family"][f]) for f, w in whole["features"][name]["by_family"].items()]
+        for want, got in groups:
+            assert got["quantiles"] == want["quantiles"] and got["count"] == want["count"]
+            assert got["min"] == want["min"] and got["max"] == want["max"]
+    _close({k: v for k, v in merged.items() if k != "state"}, {k: v for k, v in whole.items() if k != "state"})
+    for what in ("images", "tags", "categories", "rows"):
+        assert merged[what] == whole[what]
+
+
 def test_merge_of_subsets_equals_whole(dataset, stats):
     files = [f["path"] for f in read_manifest(dataset)["files"]]
     assert len(files) >= 6
     halves = [compute_stats(dataset, files=files[0::2]), compute_stats(dataset, files=files[1::2])]
     singles = [compute_stats(dataset, files=[f]) for f in files]
-    for parts in (halves, singles, [merge_stats(halves[:1]), *singles[1::2]][:1] + singles[1::2]):
-        merged = merge_stats(json.loads(json.dumps(parts)))  # from the files' contents alone
-        assert merged["files"] == stats["files"] or parts is not halves and parts is not singles
-        if parts is halves or parts is singles:
-            for fam, rec in stats["state"]["by_family"].items():
-                for name, feat in rec["features"].items():
-                    assert merged["state"]["by_family"][fam]["features"][name]["sketch"] == feat["sketch"]
-            for name in FEATURES:  # quantiles come from identical sketches and exact min/max: identical
-                for group in ("all", *stats["features"][name]["by_family"]):
-                    want = stats["features"][name]["all" if group == "all" else "by_family"]
-                    got = merged["features"][name]["all" if group == "all" else "by_family"]
-                    if group != "all":
-                        want, got = want[group], got[group]
-                    assert got["quantiles"] == want["quantiles"] and got["count"] == want["count"]
-                    assert got["min"] == want["min"] and got["max"] == want["max"]
-            _close({k: v for k, v in merged.items() if k != "state"}, {k: v for k, v in stats.items() if k != "state"})
-            assert merged["images"] == stats["images"] and merged["tags"] == stats["tags"]
-            assert merged["categories"] == stats["categories"]
+    _assert_same(merge_stats(json.loads(json.dumps(halves))), stats)  # from the files' contents alone
+    _assert_same(merge_stats(singles[::-1]), stats)
+    _assert_same(merge_stats([merge_stats(singles[:3]), merge_stats(singles[3:])]), stats)
     with pytest.raises(SocnavError, match="more than one part"):
         merge_stats([halves[0], halves[0]])
     with pytest.raises(SocnavError, match="different methods"):
@@ -255,9 +257,9 @@ def test_image_stats_in_unit_range_deterministic_and_seeded(dataset, stats):
     rows = [r for fam in _rows(dataset).values() for r in fam]
     picked = {d["key"] for fam in stats["state"]["by_family"].values() for d in fam["images"]}
     assert picked == {str(r["key"]) for r in rows} and img["all"]["frames"] == len(rows)
-    pixels = np.concatenate([decode_rgb(r["o_t"]).reshape(-1, 3) for r in rows]) / 255.0
-    np.testing.assert_allclose(img["all"]["mean"], pixels.mean(axis=0), rtol=1e-12)
-    np.testing.assert_allclose(img["all"]["std"], pixels.std(axis=0), rtol=1e-9)
+    pixels = np.concatenate([decode_rgb(r["o_t"]).reshape(-1, 3) for r in rows]).astype(np.int64)
+    np.testing.assert_allclose(img["all"]["mean"], pixels.sum(axis=0) / len(pixels) / 255, rtol=1e-14)
+    np.testing.assert_allclose(img["all"]["std"], (pixels / 255.0).std(axis=0), rtol=1e-9)
     # A subsample: the same seed picks the same rows, another seed others; merge still exact.
     a, b = compute_stats(dataset, image_samples=5), compute_stats(dataset, image_samples=5)
     c = compute_stats(dataset, image_samples=5, seed=1)
