@@ -23,6 +23,7 @@ from pathlib import Path
 
 from socnav_data.errors import OutputExistsError, UnsafeOutputError, ValidationFailed
 from socnav_data.manifest import read_manifest
+from socnav_data.schemas import POINT_GOAL_KINDS
 from socnav_data.training.model import ModelSpec
 from socnav_data.training.train import (
     LAST,
@@ -62,7 +63,7 @@ def _check_data(data: list[Path], images: str, progress: bool) -> None:
     """Every DATA folder a point-goal dataset that validates (`images`: what validate checks of images)."""
     for root in data:
         manifest = read_manifest(root)  # a typed error naming the folder when it has none
-        if manifest.get("kind") != "sample.point_goal.v1":
+        if manifest.get("kind") not in POINT_GOAL_KINDS:
             raise TrainingError(root, "kind", f"holds {manifest.get('kind')!r} records, not point-goal samples",
                                 "pass folders written by socnav build-samples")
         if images != "skip":

@@ -746,44 +746,66 @@ def section_scale(col: Collected, episodes: dict[str, dict[str, Any]], max_rows:
 
 
 def _load_stats(dataset_dir: Path) -> tuple[dict[str, Any] | None, str | None]:
-    """(stats.json content, or None; a note when it exists but cannot be read)."""
+    """(stats.json content or None, a note for the reader: stale, unreadable, or None when fine).
+
+    The stats stage (`socnav_data.stats`) is imported only here and only when stats.json exists; without
+    it the file is read as plain JSON."""
     path = dataset_dir / "stats.json"
     if not path.is_file():
         return None, None
     try:
         try:
-            from .stats import read_stats  # the stats stage, where installed
+            from .stats import read_stats, stale_files
         except ImportError:
             return json.loads(path.read_text()), None
-        return read_stats(dataset_dir), None
-    except (SocnavError, OSError, ValueError) as exc:
+        stats = read_stats(dataset_dir)
+        stale = stale_files(dataset_dir, stats)
+    except (SocnavError, OSError, ValueError, KeyError, TypeError) as exc:
         return None, f"stats.json is there but unreadable: {exc}"
+    note = (f"stats.json does not cover the shards the manifest lists ({len(stale)} differ, e.g. {stale[0]}): "
+            "rerun socnav stats") if stale else None
+    return stats, note
+
+
+def _stat(v: Any) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_stat(x) for x in v) + "]"
+    if isinstance(v, bool) or v is None:
+        return "–" if v is None else str(v)
+    return f"{v:.4g}" if isinstance(v, int | float) else str(v)
 
 
 def section_stats(stats: dict[str, Any] | None, note: str | None) -> str:
+    head_html = '<h2 id="stats">Feature statistics (stats.json)</h2>'
     if stats is None:
-        return ('<h2 id="stats">Feature statistics</h2><p class="note">'
-                + esc(note or "No stats.json in this folder: run socnav stats to add exact statistics.") + "</p>")
+        return (head_html + '<p class="note">' + esc(note or "No stats.json in this folder: run socnav stats "
+                                                      "DATASET for exact moments and quantiles of every feature.") + "</p>")
     features = stats.get("features", {}) if isinstance(stats, dict) else {}
     qs: set[str] = set()
     rows_in: list[tuple[str, str, dict[str, Any]]] = []
     for name in sorted(features):
-        ent = features[name] or {}
+        ent = features[name] if isinstance(features[name], dict) else {}
+        unit = ent.get("unit")
+        label = f"{name} ({unit})" if unit else name
         groups = [("all", ent.get("all"))] + sorted((ent.get("by_family") or {}).items())
         for group, rec in groups:
             if isinstance(rec, dict):
-                rows_in.append((name, group, rec))
+                rows_in.append((label, group, rec))
                 qs.update((rec.get("quantiles") or {}).keys())
-    qnames = sorted(qs, key=lambda q: float(q) if q.replace(".", "", 1).isdigit() else math.inf)
 
-    def fmt(v: Any) -> str:
-        return f"{v:.4g}" if isinstance(v, int | float) and not isinstance(v, bool) else ("–" if v is None else str(v))
+    def qkey(q: str) -> float:
+        try:
+            return float(q)
+        except ValueError:
+            return math.inf
 
-    rows = [(n, g, fmt(r.get("count")), fmt(r.get("mean")), fmt(r.get("std")), fmt(r.get("min")),
-             *(fmt((r.get("quantiles") or {}).get(q)) for q in qnames), fmt(r.get("max"))) for n, g, r in rows_in]
+    qnames = sorted(qs, key=lambda q: (qkey(q), q))
+    rows = [(n, g, _stat(r.get("count")), _stat(r.get("mean")), _stat(r.get("std")), _stat(r.get("min")),
+             *(_stat((r.get("quantiles") or {}).get(q)) for q in qnames), _stat(r.get("max"))) for n, g, r in rows_in]
     head = ["feature", "group", "count", "mean", "std", "min", *(f"q{q}" for q in qnames), "max"]
-    return ('<h2 id="stats">Feature statistics (stats.json)</h2><div class="scroll">'
-            + table("stats", head, rows, range(2, len(head))) + "</div>")
+    warn = f'<p class="warn">{esc(note)}</p>' if note else ""
+    return (head_html + warn + '<p class="note">Exact moments and sketch quantiles written by the stats stage '
+            "(vectors as [x, y]).</p>" + '<div class="scroll">' + table("stats", head, rows, range(2, len(head))) + "</div>")
 
 
 def _episode_scales(paths: Sequence[Path]) -> dict[str, dict[str, Any]]:

@@ -27,8 +27,8 @@ Method (also written as stats["method"]):
         zero bucket (stands for 0). Bucket counts add, so the sketch merged from parts is the sketch of their
         union, bucket for bucket, and gives the same quantiles. Quantile p is the rank quantile q =
         x_(floor(p (n - 1))) of the n sorted values (numpy's `np.quantile(..., method="lower")`); the
-        estimate q̂ (clamped into the exact [min, max]) satisfies |q̂ - q| <= alpha |q| for |q| >= 1e-9 and
-        |q̂ - q| < 1e-9 otherwise.
+        estimate q̂ (clamped into the exact [min, max]; ranks 0 and n - 1 are min and max themselves)
+        satisfies |q̂ - q| <= alpha |q| for |q| >= 1e-9 and |q̂ - q| < 1e-9 otherwise.
     images: per-channel (R, G, B) mean and std over the pixels of the o_t frame (history slot 5 only: the
         other slots are earlier rows' o_t again) of a seeded bottom-k subsample: per family, the
         `image_samples` rows with the smallest blake2b(f"{seed}:{key}") priority; "all" takes the
@@ -174,7 +174,11 @@ class Sketch:
         n = int(cum[-1])
         out = []
         for p in ps:
-            j = int(np.searchsorted(cum, math.floor(p * (n - 1)), side="right"))
+            rank = math.floor(p * (n - 1))
+            if rank <= 0 or rank >= n - 1:  # the extremes are known exactly
+                out.append(float(lo if rank <= 0 else hi))
+                continue
+            j = int(np.searchsorted(cum, rank, side="right"))
             out.append(float(min(max(values[j], lo), hi)))
         return out
 
@@ -429,12 +433,16 @@ class _Collector:
         return {f: sorted(p)[: self.k] for f, p in self.picks.items()}
 
 
+_CHANNEL_OFFSET = np.array([0, 256, 512], dtype=np.intp)
+
+
 def _jpeg_columns(names: Iterable[str]) -> list[str]:
     """The columns `row_jpegs` reads, in either layout (six `obs_jpeg_k`, or `frames` + `obs_frame`)."""
     return [n for n in names if n.startswith("obs_jpeg_") or n in ("frames", "obs_frame")]
 
 
-def _measure_images(root: Path, entries: list[dict[str, Any]], picked: dict[str, list], fams: dict[str, FamilyAcc]) -> None:
+def _measure_images(root: Path, entries: list[dict[str, Any]], jpeg_cols: list[list[str]], picked: dict[str, list],
+                    fams: dict[str, FamilyAcc]) -> None:
     """Decode the picked rows' o_t frames (only the row groups holding them) into each family's image samples."""
     where: dict[tuple[int, int], list[tuple[str, str, str, int]]] = {}
     for f, picks in picked.items():
@@ -442,13 +450,14 @@ def _measure_images(root: Path, entries: list[dict[str, Any]], picked: dict[str,
             where.setdefault((file, group), []).append((f, prio, key, row))
     for (file, group), rows in sorted(where.items()):
         path = root / entries[file]["path"]
-        cols = table_columns(read_row_group(path, group, columns=_jpeg_columns(open_shard(path).schema_arrow.names)))
+        cols = table_columns(read_row_group(path, group, columns=jpeg_cols[file]))
         for f, prio, key, row in rows:
             data = row_jpegs(cols, row)[OT_SLOT]
             if data is None:
                 raise ShardError(path, "history_mask", f"row {key}: o_t is not masked but has no image")
             img = decode_rgb(data, where=f"{path} [{key}]")
-            hist = [np.bincount(img[..., ch].ravel(), minlength=256).astype(np.int64) for ch in range(3)]
+            # One histogram pass over the three channels; sums from it are exact integers.
+            hist = np.bincount((img.reshape(-1, 3) + _CHANNEL_OFFSET).ravel(), minlength=768).reshape(3, 256).astype(np.int64)
             v = np.arange(256, dtype=np.int64)
             fams[f].images.append({"prio": prio, "key": key, "size": f"{img.shape[1]}x{img.shape[0]}",
                                    "pixels": int(img.shape[0] * img.shape[1]),
@@ -487,6 +496,21 @@ def _select(dataset_dir: Path, manifest: dict[str, Any], files: Sequence[str | P
     return [listed[p] for p in sorted(set(rels))]
 
 
+def _check_columns(dataset_dir: Path, entries: list[dict[str, Any]]) -> list[list[str]]:
+    """Each shard's JPEG columns (for `row_jpegs`), after checking from the footers that every shard has the
+    columns the stats read: one `ShardError` naming every shard and column missing."""
+    jpeg_cols, problems = [], []
+    for e in entries:
+        names = open_shard(dataset_dir / e["path"]).schema_arrow.names
+        jpeg_cols.append(_jpeg_columns(names))
+        missing = [c for c in COLUMNS if c not in names] + ([] if jpeg_cols[-1] else ["obs_jpeg_0..5 or frames"])
+        if missing:
+            problems.append(f"{e['path']}: {', '.join(missing)}")
+    if problems:
+        raise ShardError(dataset_dir, None, f"column(s) missing, not point-goal shards: {'; '.join(problems)}")
+    return jpeg_cols
+
+
 def compute_stats(dataset_dir: Path, *, seed: int = 0, image_samples: int = 256,
                   files: Sequence[str | Path] | None = None, progress: bool = False) -> dict[str, Any]:
     """Stats of a point-goal samples folder (or of the listed shards of it, `files`: paths relative to it).
@@ -499,20 +523,17 @@ def compute_stats(dataset_dir: Path, *, seed: int = 0, image_samples: int = 256,
     if seed < 0 or image_samples < 0:
         raise ConfigError(None, "seed/image_samples", f"must be non-negative integers, got {seed}, {image_samples}")
     entries = _select(dataset_dir, samples_manifest(dataset_dir), files)
+    jpeg_cols = _check_columns(dataset_dir, entries)
     col = _Collector(seed, image_samples)
     with tqdm(total=sum(int(e["samples"]) for e in entries), desc="stats", unit="row", disable=not progress,
               leave=False) as bar:
         for i, e in enumerate(entries):
             path = dataset_dir / e["path"]
-            names = set(open_shard(path).schema_arrow.names)
-            missing = [c for c in COLUMNS if c not in names]
-            if missing or not _jpeg_columns(names):
-                raise ShardError(path, ", ".join(missing) or "obs_jpeg_*", "column(s) missing: not a point-goal shard")
             for g, table in enumerate(iter_row_groups(path, COLUMNS)):
                 col.add(table_columns(table), i, g)
                 bar.update(table.num_rows)
     col.flush()
-    _measure_images(dataset_dir, entries, col.picked(), col.fams)
+    _measure_images(dataset_dir, entries, jpeg_cols, col.picked(), col.fams)
     covered = [{"path": e["path"], "sha256": e["sha256"], "samples": int(e["samples"])} for e in entries]
     return _render(col.fams, covered, seed, image_samples)
 

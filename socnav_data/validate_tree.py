@@ -22,10 +22,10 @@ from typing import Any
 from .errors import SocnavError
 from .manifest import MANIFEST_NAME, read_manifest
 from .outputs import file_problems
-from .schemas import check_record
+from .schemas import POINT_GOAL_KINDS, check_record
 from .validate import Problem, Report, validate
 
-SHARD_KINDS = ("sample.point_goal.v1", "sample.traversability.v1", "trajectory.v1")
+SHARD_KINDS = (*POINT_GOAL_KINDS, "sample.traversability.v1", "trajectory.v1")
 STAGE_FILES = {"_trajectories.png", "_views.png", "_polygons.png", "_unit.json"}  # pictures stages write beside entries
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from pipelines import build_samples, dataset_stats
 from socnav_data.categories import CATEGORIES
-from socnav_data.errors import ConfigError, SocnavError
+from socnav_data.errors import ConfigError, ShardError, SocnavError
 from socnav_data.io.jpeg import decode_rgb
 from socnav_data.io.shards import iter_row_groups, row_jpegs, table_columns
 from socnav_data.manifest import MANIFEST_NAME, read_manifest
@@ -218,6 +218,7 @@ def test_same_dataset_gives_identical_bytes_and_rerun_is_skipped(dataset, tmp_pa
     first = dataset_stats.run(copy, progress=False)
     assert not first.skipped and "rows=" in first.summary and first.counts["rows"] == read_manifest(copy)["counts"]["total"]
     data = (copy / STATS_NAME).read_bytes()
+    json.loads(data, parse_constant=lambda c: pytest.fail(f"{c} in stats.json"))  # strict JSON: no NaN/Infinity
     again = dataset_stats.run(copy, progress=False)
     assert again.skipped and "up to date" in again.summary
     redo = dataset_stats.run(copy, overwrite=True, progress=False)
@@ -308,6 +309,16 @@ def test_file_subset_errors(dataset):
         compute_stats(dataset, files=["nope.parquet"])
     empty = compute_stats(dataset, files=[])
     assert empty["rows"]["all"] == 0 and empty["features"]["goal_path_m"]["all"]["mean"] is None
+
+
+def test_shard_without_needed_columns_is_refused(dataset, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy)
+    rels = [f["path"] for f in read_manifest(copy)["files"]][:2]
+    for rel in rels:
+        pq.write_table(pq.read_table(copy / rel).drop_columns(["goal_path_m", "future_mask"]), copy / rel)
+    with pytest.raises(ShardError, match=rf"{rels[0]}: future_mask, goal_path_m; {rels[1]}: future_mask, goal_path_m"):
+        compute_stats(copy)
 
 
 def test_missing_and_corrupt_stats_are_typed_errors(dataset, tmp_path):

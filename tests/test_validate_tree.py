@@ -32,7 +32,7 @@ def _validate(path: Path) -> subprocess.CompletedProcess:
 
 def test_every_dataset_of_the_demo_tree_is_found_and_passes(demo_tree):
     kinds = {d.relative_to(demo_tree).as_posix(): validate_dataset(d, progress=False)[0] for d in find_datasets(demo_tree)}
-    assert kinds == {"real_episodes": "episode.v1", "samples": "sample.point_goal.v1", "sim/trajectories": "trajectory.v1",
+    assert kinds == {"real_episodes": "episode.v1", "samples": "sample.point_goal.v2", "sim/trajectories": "trajectory.v1",
                      "eval": "evaluation.v1"}
     res = _validate(demo_tree)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -50,7 +50,7 @@ def test_a_broken_episode_or_frame_folder_fails_its_own_dataset_only(demo_tree, 
     res = _validate(tree)
     assert res.returncode == 4
     out = res.stdout
-    assert "validate: FAILED real_episodes [episode.v1]" in out and "validate: ok samples [sample.point_goal.v1]" in out
+    assert "validate: FAILED real_episodes [episode.v1]" in out and "validate: ok samples [sample.point_goal.v2]" in out
     assert f"{ep.name}/frames/000003.jpg" in out  # the frame itself, named
     assert "notes.txt: on disk but not in the manifest" in out
     assert out.strip().splitlines()[-1].startswith("validate: FAILED datasets=4 failed=1")
