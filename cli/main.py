@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from socnav_data import __version__
 from socnav_data.config import apply_overrides as overrides
 from socnav_data.errors import ConfigError, SocnavError, ValidationFailed
 from socnav_data.logs.presets import PRESET_NAMES
@@ -267,18 +268,72 @@ def _validate_tree(args: argparse.Namespace, results: list) -> int:
 
 
 def cmd_preview(args: argparse.Namespace) -> int:
+    """A picture of one dataset, by its kind: samples (contact sheet), traversability shards (polygons),
+    planned trajectories (the plan pictures), Episodes (top-down per recording)."""
     from socnav_data.episode import find_episodes
-    from socnav_data.plots import contact_sheet, pick_rows, trajectory_sheet
+    from socnav_data.manifest import MANIFEST_NAME, read_manifest
+    from socnav_data.plots import contact_sheet, pick_rows, polygon_sheet, stack_pictures, trajectory_sheet
+    from socnav_data.schemas import POINT_GOAL_KINDS
+    from socnav_data.validate_tree import find_datasets
 
-    if not any(Path(args.path).rglob("*.parquet")) and (episodes := find_episodes([Path(args.path)])):
-        out = trajectory_sheet(episodes, Path(args.out), max_recordings=max(args.n, 1))
-        print(f"preview: {len(episodes)} episodes -> {out}")
+    path, out = Path(args.path), Path(args.out)
+    manifest = read_manifest(path) if (path / MANIFEST_NAME).is_file() else None
+    kind = manifest.get("kind") if manifest else None
+    if manifest is None and path.is_dir() and len(datasets := find_datasets(path)) > 0 and not any(path.glob("*.parquet")):
+        names = ", ".join(f"{d.relative_to(path).as_posix()} [{read_manifest(d).get('kind')}]" for d in datasets[:12])
+        raise SocnavError(path, None, f"is a folder of {len(datasets)} datasets, not one dataset",
+                          f"preview one of them, e.g. socnav preview {datasets[0]}; here: {names}")
+    if kind == "trajectory.v1":
+        pictures = sorted(path.glob("*/plan.png"))
+        if not pictures:
+            raise SocnavError(path, None, "planned trajectories without their plan.png", "rerun socnav plan --overwrite")
+        print(f"preview: plan of {len(pictures)} map(s) -> {stack_pictures(pictures, out)}")
         return 0
-    rows = pick_rows(Path(args.path), args.n, seed=args.seed, split=args.split)
+    files = [path / f["path"] for f in manifest["files"]] if manifest and "files" in manifest and kind != "episode.v1" else None
+    if kind == "sample.traversability.v1":
+        from socnav_data.io.shards import read_rows
+
+        rows = [r for f in files[:1] for r in read_rows(f, list(range(min(args.n, read_manifest(path)["files"][0]["samples"]))))]
+        if not rows or polygon_sheet(rows, out) is None:
+            raise SocnavError(path, None, "no traversability samples to preview")
+        print(f"preview: {len(rows)} traversability samples -> {out}")
+        return 0
+    if kind not in (None, *POINT_GOAL_KINDS) or (files is None and find_episodes([path])):
+        episodes = find_episodes([path])
+        if not episodes:
+            raise SocnavError(path, None, f"holds '{kind}' records, which preview cannot draw",
+                              "preview a samples, traversability, trajectories or Episode folder")
+        written = trajectory_sheet(episodes, out, max_recordings=max(args.n, 1))
+        print(f"preview: {len(episodes)} episodes -> {written}")
+        return 0
+    rows = pick_rows(path, args.n, seed=args.seed, split=args.split, keys=args.key, episodes=args.episode, files=files)
+    missing = [k for k in args.key or [] if k not in {r["key"] for r in rows}]
+    if missing:
+        raise SocnavError(path, "key", f"no sample with key {', '.join(missing[:5])}",
+                          "keys look like EPISODE/000012 (socnav stats or the manifest list the episodes)")
     if not rows:
-        raise SocnavError(args.path, None, "no samples to preview", "point it at a dataset folder holding shards")
-    out = contact_sheet(rows, Path(args.out))
-    print(f"preview: {len(rows)} samples -> {out}")
+        what = f" of episode(s) {', '.join(args.episode)}" if args.episode else ""
+        raise SocnavError(path, None, f"no samples{what} to preview", "point it at a dataset folder holding shards")
+    written = contact_sheet(rows, out)
+    print(f"preview: {len(rows)} samples -> {written}")
+    return 0
+
+
+def cmd_stats(args: argparse.Namespace) -> int:
+    from pipelines import dataset_stats
+
+    res = dataset_stats.run(Path(args.dataset), seed=args.seed, image_samples=args.image_samples,
+                            overwrite=args.overwrite, progress=not args.quiet)
+    print(res.summary)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from pipelines import report
+
+    res = report.run(Path(args.dataset), Path(args.out) if args.out else None, seed=args.seed,
+                     episodes=[Path(p) for p in args.episodes], progress=not args.quiet)
+    print(res.summary)
     return 0
 
 
@@ -304,10 +359,53 @@ def _output_options(p: argparse.ArgumentParser, overwrite_help: str, config_word
                    help="the up-to-date check compares every listed file's sha256 too (default: existence and size)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="socnav", description="SocNav Dataset pipeline: sources -> Episodes -> point-goal shards."
-    )
+USAGE_EXIT = 64  # sysexits' EX_USAGE: a command line argparse cannot parse (bad config is 2, ConfigError)
+
+EXAMPLES = {
+    "demo": "socnav demo --out data/demo --workers 2",
+    "build-samples": "socnav build-samples data/demo/episodes --out data/samples --set samples.sample_rate_hz=2",
+    "convert-logs": "socnav convert-logs run.bag --preset scand_spot --out data/scand",
+    "extract-frames": "socnav extract-frames walk.mp4 --out data/frames --fps 3",
+    "reconstruct": "socnav reconstruct data/frames --out data/video_episodes --camera-height-m 1.6",
+    "plan": "socnav plan map.yaml --road-network roads.geojson --out data/plan",
+    "render": "socnav render data/plan --scene map.yaml --out data/sim_episodes --depth",
+    "traversability": "socnav traversability data/sim_episodes --out data/traversability",
+    "grid-check": "socnav grid-check Berlin_0_256.map Berlin_0_256.map.scen --every 10",
+    "train": "socnav train data/samples --out runs/tiny --preset tiny --steps 200",
+    "evaluate": "socnav evaluate runs/tiny data/samples --out runs/tiny/eval",
+    "validate": "socnav validate data/demo",
+    "preview": "socnav preview data/demo/samples --episode walk_00 --out preview.png",
+    "export": "socnav export data/demo/samples --format lerobot --out data/lerobot",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its own exit code for usage errors (not ConfigError's 2) and each stage's example."""
+
+    relaxed = False  # --show-config given: inputs and --out are not needed to print a config
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        self.exit(USAGE_EXIT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def add_argument(self, *names: Any, **kw: Any) -> argparse.Action:
+        if self.relaxed and names and not str(names[0]).startswith("-"):
+            kw["nargs"] = "*" if kw.get("nargs") in ("+", "*") else "?"
+        elif self.relaxed:
+            kw.pop("required", None)
+        return super().add_argument(*names, **kw)
+
+
+class _RelaxedParser(_Parser):
+    relaxed = True
+
+
+def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
+    cls = _RelaxedParser if relaxed else _Parser
+    parser = cls(prog="socnav", description="SocNav Dataset pipeline: sources -> Episodes -> point-goal shards.",
+                 epilog="exit codes: 0 ok, 1 input error (or no sample produced), 2 bad config, 3 output in the way, "
+                 f"4 validation problems, 5 output locked by another run, {USAGE_EXIT} bad command line, 130 interrupted")
+    parser.add_argument("--version", action="version", version=f"socnav {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="STAGE")
 
     p = sub.add_parser("demo", help="build, shard and validate a small synthetic dataset end to end",
@@ -509,21 +607,59 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.set_defaults(func=cmd_validate)
 
+    p = sub.add_parser("stats", help="a samples dataset -> stats.json: mergeable feature, tag, category and image statistics",
+                       description="Per feature (history and future waypoints, their step lengths, goal distance and "
+                       "bearing, yaw changes, speeds, yaw rates) count, mean, std, min, max and quantiles, per family and "
+                       "overall, over valid (unmasked) entries; tag and scenario-category counts and shares; per-channel "
+                       "image statistics on a seeded subsample of o_t frames. Exact moments and a DDSketch (relative "
+                       "accuracy 0.5 %) per feature: stats of shard subsets merge into those of their union without "
+                       "rereading. build-samples writes it at the end of every run; this command recomputes it.",
+                       epilog="example: socnav stats data/demo/samples")
+    p.add_argument("dataset", help="a build-samples output folder")
+    p.add_argument("--seed", type=int, default=0, help="seeds the image subsample (default 0)")
+    p.add_argument("--image-samples", type=int, default=256, help="o_t frames per family decoded for image stats (default 256)")
+    p.add_argument("--overwrite", action="store_true", help="recompute even when stats.json is up to date")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_stats)
+
+    p = sub.add_parser("report", help="a samples dataset -> one self-contained HTML page to review before training",
+                       description="Counts by family, dataset and split; scenario-category shares beside the "
+                       "CityWalker benchmark's; histograms of goal distance, path length, speed and yaw rate per "
+                       "family; top-down sample trajectories; a grid of observations; skipped inputs by reason; the "
+                       "scale records of video Episodes. Plots are embedded (PNG data URIs): the file stands alone.",
+                       epilog="example: socnav report data/demo/samples --out report.html")
+    p.add_argument("dataset", help="a build-samples output folder")
+    p.add_argument("--out", help="HTML file to write (default DATASET/report.html)")
+    p.add_argument("--episodes", nargs="*", default=[], metavar="DIR",
+                   help="the Episode folders the samples came from (adds each video Episode's scale uncertainty)")
+    p.add_argument("--seed", type=int, default=0, help="which samples the plots show (default 0)")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("preview", help="draw samples (observations + robot-frame plot) or Episodes (top-down) into a PNG",
                        description="A contact sheet of samples: the six observations and a top-down view of the "
                        "robot frame at t (x forward up, y left) with history, waypoints and goal. Given a folder of "
-                       "Episodes instead (e.g. convert-logs output), one top-down panel per recording.")
-    p.add_argument("path", help="dataset folder (shards) or a folder of Episodes")
+                       "Episodes instead (e.g. convert-logs output), one top-down panel per recording; traversability "
+                       "shards: frames with their polygons; planned trajectories: the plan pictures.")
+    p.add_argument("path", help="a dataset folder: samples, traversability shards, planned trajectories or Episodes")
     p.add_argument("--out", default="preview.png", help="PNG to write (default preview.png)")
     p.add_argument("--n", type=int, default=6, help="samples (or recordings) to draw (default 6)")
+    p.add_argument("--key", action="append", metavar="KEY", help="draw this sample (repeatable), e.g. walk_a0/000012")
+    p.add_argument("--episode", action="append", metavar="ID", help="draw samples of this Episode only (repeatable)")
     p.add_argument("--split", choices=["train", "val", "test"], help="only this split")
     p.add_argument("--seed", type=int, default=0, help="which samples (default 0)")
     p.set_defaults(func=cmd_preview)
+    for name, example in EXAMPLES.items():
+        if name in sub.choices:
+            stage = sub.choices[name]
+            stage.epilog = f"{stage.epilog}; example: {example}" if stage.epilog and "example:" not in stage.epilog \
+                else (stage.epilog or f"example: {example}")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(relaxed="--show-config" in argv).parse_args(argv)
     logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -26,6 +26,8 @@ from socnav_data.pose_checks import PoseChecks, drop_across_jumps, pose_jump_spa
 from socnav_data.samples import GOAL_POLICIES, LAYOUTS, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
+from socnav_data.card import write_card
+from socnav_data.stats import compute_stats, write_stats
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
 from ._units import merge_units, run_units, scan_episodes
@@ -194,6 +196,9 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
                     ", ".join(manifest["stats"]["empty_splits"]), len(splits))
     shutil.rmtree(staging / "_units")
     write_manifest(staging, manifest)
+    # Beside the manifest, committed with it: statistics (mergeable; the trainer's normalisation) and the card.
+    write_stats(staging, compute_stats(staging, progress=progress))
+    write_card(staging)
     commit_output(staging, out_dir)
     summary = _summary(manifest)
     log.info(summary)

@@ -60,6 +60,14 @@ FALLBACK_DESCRIPTIONS = {
 UNKNOWN_LICENCE = "unknown"
 
 
+def final_name(dataset_dir: Path) -> str:
+    """The folder's name, or for a staging folder `.{name}.partial` (pipelines/_stage.partial_dir) `name`."""
+    name = Path(dataset_dir).resolve().name
+    if name.startswith(".") and name.endswith(".partial") and len(name) > len("..partial"):
+        return name[1 : -len(".partial")]
+    return name
+
+
 def size_category(n: int) -> str:
     """The Hub's `size_categories` bucket of n samples."""
     bounds = ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K"), (1_000_000, "100K<n<1M"),
@@ -187,10 +195,14 @@ def _layout_note(kind: str) -> str:
             "the metadata and trajectories.")
 
 
-def dataset_card(dataset_dir: Path, manifest: dict[str, Any]) -> str:
-    """The Markdown text of `README.md` for the samples dataset in `dataset_dir` described by `manifest`."""
+def dataset_card(dataset_dir: Path, manifest: dict[str, Any], name: str | None = None) -> str:
+    """The Markdown text of `README.md` for the samples dataset in `dataset_dir` described by `manifest`.
+
+    `name`: the dataset's folder name used in the title and the loading snippets (default: the name of
+    `dataset_dir`, or for a stage's staging folder `.{name}.partial` the name it will be renamed to).
+    """
     dataset_dir = Path(dataset_dir)
-    name = dataset_dir.resolve().name
+    name = name or final_name(dataset_dir)
     c = manifest["counts"]
     total = int(c["total"])
     kind = manifest.get("kind", POINT_GOAL_V1)
@@ -228,6 +240,8 @@ its trajectory and its tags.
 - Schema versions: rows `{kind}`, manifest `{manifest.get("schema", "manifest.v1")}`, input Episodes `episode.v1`;
   written by socnav-data {manifest.get("package_version", "?")}.
 - Config hash: `{manifest["config_hash"]}` (sha256 of the canonical JSON of the config below).
+- Beside the shards: `_manifest.json` (files with sha256, counts, inputs, splits, skipped inputs) and, where
+  written, `stats.json` (feature statistics per family, `socnav stats`) and `report.html` (`socnav report`).
 
 ## Contents
 
@@ -322,18 +336,18 @@ Config hash `{manifest["config_hash"]}`:
 """
 
 
-def write_card(dataset_dir: Path, manifest: dict[str, Any] | None = None) -> Path:
+def write_card(dataset_dir: Path, manifest: dict[str, Any] | None = None, name: str | None = None) -> Path:
     """Write `dataset_card` as `dataset_dir/README.md` atomically (temporary name, fsync, rename).
 
     `manifest`: the dataset's manifest; None reads `dataset_dir/_manifest.json` (checked to be a samples
-    dataset). Returns the path written.
+    dataset). `name`: see `dataset_card`. Returns the path written.
     """
     dataset_dir = Path(dataset_dir)
     if manifest is None:
         from .report import samples_manifest
 
         manifest = samples_manifest(dataset_dir)
-    text = dataset_card(dataset_dir, manifest)
+    text = dataset_card(dataset_dir, manifest, name)
     path = dataset_dir / CARD_NAME
     tmp = path.with_name(f".{path.name}.tmp")
     try:

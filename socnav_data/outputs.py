@@ -128,12 +128,17 @@ def check_location(out_dir: Path, inputs: Iterable[Path]) -> None:
                                 "pick an --out folder outside every input")
 
 
+# Files derived from a dataset folder's own contents, which `socnav stats` / `socnav report` may (re)write
+# into it: regenerated at will, so replacing the folder loses nothing.
+DERIVED_FILES = ("stats.json", "README.md", "report.html")
+
+
 def foreign_entries(out_dir: Path, staging: Path, listed: Iterable[str]) -> list[str]:
     """Files (and links) under an output folder that its stage did not write: neither the manifest, nor
-    under a path the old manifest lists, nor written again by the new run (`staging`). Replacing the
-    folder would delete them."""
+    under a path the old manifest lists, nor written again by the new run (`staging`), nor a derived
+    file (`DERIVED_FILES`). Replacing the folder would delete them."""
     out_dir, staging = Path(out_dir), Path(staging)
-    owned = set(listed) | {"_manifest.json"}
+    owned = set(listed) | {"_manifest.json", *DERIVED_FILES}
     found: list[str] = []
     for dirpath, dirnames, filenames in os.walk(out_dir):  # links are not followed
         here = Path(dirpath)

@@ -80,31 +80,44 @@ def contact_sheet(rows: list[dict[str, Any]], out_path: Path) -> Path:
 SHOWCASE_TAGS = ("stationary", "turning", "history_padded", "arrived")
 
 
-def pick_rows(folder: Path, n: int, seed: int = 0, split: str | None = None) -> list[dict[str, Any]]:
-    """Up to n sample rows of a dataset: one for each showcase tag present, the rest drawn (seeded).
+def pick_rows(folder: Path, n: int, seed: int = 0, split: str | None = None, keys: list[str] | None = None,
+              episodes: list[str] | None = None, files: list[Path] | None = None) -> list[dict[str, Any]]:
+    """Up to n sample rows of a dataset: one for each showcase tag present, the rest drawn (seeded);
+    with `keys`, exactly those samples (in that order; unknown keys are left out, the caller says so);
+    with `episodes`, drawn from those Episodes only.
 
-    Reads only the `tags` column to choose, then only the chosen rows' files.
+    Reads only the `key`, `episode_id` and `tags` columns to choose, then only the chosen rows' row groups.
     """
-    files = sorted(p for p in Path(folder).rglob("*.parquet") if not p.name.startswith("."))
+    if files is None:
+        files = sorted(p for p in Path(folder).rglob("*.parquet") if not p.name.startswith("."))
     if split:
         files = [p for p in files if p.name.startswith(f"{split}-")]
     index: list[tuple[int, int, list[str]]] = []  # (file, row, tags)
+    where: dict[str, int] = {}  # key -> position in index
     for fi, f in enumerate(files):
-        tags = read_columns(f, ["tags"])["tags"]
-        index.extend((fi, r, t) for r, t in enumerate(tags))
-    if not index:
+        cols = read_columns(f, ["key", "episode_id", "tags"])
+        for r, (key, ep, tags) in enumerate(zip(cols["key"], cols["episode_id"], cols["tags"], strict=True)):
+            if episodes and ep not in episodes:
+                continue
+            where[key] = len(index)
+            index.append((fi, r, tags))
+    if keys:
+        chosen = [where[k] for k in keys if k in where]
+    elif not index:
         return []
-    chosen: list[int] = []
-    for tag in SHOWCASE_TAGS:
-        tagged = [i for i, (_, _, t) in enumerate(index) if tag in t and i not in chosen]
-        if tagged and len(chosen) < n:
-            chosen.append(tagged[len(tagged) // 2])
-    rest = [i for i in np.random.default_rng(seed).permutation(len(index)) if i not in chosen]
-    chosen.extend(int(i) for i in rest[: max(0, n - len(chosen))])
+    else:
+        chosen = []
+        for tag in SHOWCASE_TAGS:
+            tagged = [i for i, (_, _, t) in enumerate(index) if tag in t and i not in chosen]
+            if tagged and len(chosen) < n:
+                chosen.append(tagged[len(tagged) // 2])
+        rest = [i for i in np.random.default_rng(seed).permutation(len(index)) if i not in chosen]
+        chosen.extend(int(i) for i in rest[: max(0, n - len(chosen))])
     by_file: dict[int, list[int]] = {}
     for i in sorted(chosen):
         by_file.setdefault(index[i][0], []).append(index[i][1])
-    return [row for fi, rows in sorted(by_file.items()) for row in read_rows(files[fi], rows)]  # one read per file
+    rows = {(fi, r): row for fi, rs in by_file.items() for r, row in zip(rs, read_rows(files[fi], rs), strict=True)}
+    return [rows[index[i][:2]] for i in (chosen if keys else sorted(chosen))]
 
 
 PANEL = 360
@@ -265,4 +278,18 @@ def polygon_sheet(rows: list[dict[str, Any]], out_path: Path, columns: int = 3) 
     sheet = np.concatenate([np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)], axis=0)
     out_path = Path(out_path)
     cv2.imwrite(str(out_path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    return out_path
+
+
+def stack_pictures(pictures: list[Path], out_path: Path, width: int = 960) -> Path:
+    """Pictures (PNG files) one above the other, each scaled to `width`, into one PNG."""
+    tiles = []
+    for pic in pictures:
+        img = cv2.imread(str(pic), cv2.IMREAD_COLOR)
+        if img is None:
+            raise OSError(f"{pic}: cannot read PNG")
+        tiles.append(cv2.resize(img, (width, max(1, round(img.shape[0] * width / img.shape[1]))), interpolation=cv2.INTER_AREA))
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out_path), np.concatenate(tiles, axis=0)):
+        raise OSError(f"{out_path}: cannot write PNG")
     return out_path

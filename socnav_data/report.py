@@ -263,18 +263,19 @@ def _add_rows(st: FamilyState, cols: dict[str, Any], rows: np.ndarray, keys: np.
 
     def item(i: int) -> dict[str, Any]:
         r = int(rows[i])
+        # Copies, not views: a kept row must not hold its whole row group's arrays in memory.
         return {"key": cols["key"][r], "split": cols["split"][r], "tags": list(cols["tags"][r]),
-                "history_xy_m": cols["history_xy_m"][r], "history_mask": cols["history_mask"][r],
-                "future_xy_m": cols["future_xy_m"][r], "future_mask": cols["future_mask"][r],
-                "goal_xy_m": cols["goal_xy_m"][r], "where": (*where, r)}
+                **{k: cols[k][r].copy() for k in ("history_xy_m", "history_mask", "future_xy_m", "future_mask", "goal_xy_m")},
+                "where": (*where, r)}
 
     st.sample.offer(keys, item)
 
 
 def _add_scales(scales: dict[str, Scale], cols: dict[str, Any]) -> None:
     per_episode = Counter(cols["episode_id"])
-    for ep, fam, ds, method, mpu, conf in set(zip(cols["episode_id"], cols["family"], cols["dataset"], cols["scale_method"],
-                                                  cols["scale_m_per_unit"].tolist(), cols["scale_confidence"].tolist(), strict=True)):
+    records = zip(cols["episode_id"], cols["family"], cols["dataset"], cols["scale_method"],
+                  cols["scale_m_per_unit"].tolist(), cols["scale_confidence"].tolist(), strict=True)
+    for ep, fam, ds, method, mpu, conf in sorted(set(records)):
         s = scales.setdefault(ep, Scale(fam, ds))
         s.methods.add(method)
         s.m_per_unit[:] = [min(s.m_per_unit[0], mpu), max(s.m_per_unit[1], mpu)]
@@ -338,8 +339,8 @@ def _svg(width: int, height: int, body: Iterable[str]) -> str:
             f'<rect width="{width}" height="{height}" fill="#ffffff"/>' + "".join(body) + "</svg>")
 
 
-def _text(x: float, y: float, s: str, anchor: str = "start", extra: str = "") -> str:
-    return f'<text x="{_f(x)}" y="{_f(y)}" text-anchor="{anchor}"{extra}>{html.escape(s)}</text>'
+def _text(x: float, y: float, s: str, anchor: str = "start") -> str:
+    return f'<text x="{_f(x)}" y="{_f(y)}" text-anchor="{anchor}">{html.escape(s)}</text>'
 
 
 def family_colour(name: str, order: Sequence[str]) -> str:
@@ -403,12 +404,13 @@ def svg_histogram(edges: np.ndarray, series: Sequence[tuple[str, str, np.ndarray
         y = ytick * k
         body.append(f'<line x1="{left - 4}" y1="{_f(py(y))}" x2="{left + pw}" y2="{_f(py(y))}" stroke="#eeeeee"/>')
         body.append(_text(left - 6, py(y) + 4, _share_label(y, ytick), "end"))
-    for (label, colour, _), s in zip(series, shares, strict=True):
+    for (_, colour, _), s in zip(series, shares, strict=True):
         pts = [f"{_f(px(x0))},{_f(py(0))}"]
         for i, v in enumerate(s):
             pts += [f"{_f(px(edges[i]))},{_f(py(v))}", f"{_f(px(edges[i + 1]))},{_f(py(v))}"]
         pts.append(f"{_f(px(x1))},{_f(py(0))}")
-        body.append(f'<polyline points="{" ".join(pts)}" fill="{colour}" fill-opacity="0.12" stroke="{colour}" stroke-width="1.6"/>')
+        body.append(f'<polyline points="{" ".join(pts)}" fill="{colour}" fill-opacity="0.12" stroke="{colour}" '
+                    'stroke-width="1.6"/>')
     for i, (label, colour, _) in enumerate(series):
         y = top + 14 + 15 * i
         body.append(f'<rect x="{left + pw - 118}" y="{y - 9}" width="10" height="10" fill="{colour}"/>')
@@ -500,7 +502,7 @@ figcaption{font-size:.82em;color:#555;max-width:440px}
 .obs td{padding:2px}.obs img{display:block}
 .tags{font-size:.8em;color:#555}code,pre{font-size:.85em}
 pre{background:#fff;border:1px solid #ddd;padding:8px;overflow-x:auto;max-height:420px}
-.scroll{overflow-x:auto}
+.scroll{overflow-x:auto}#stats td{white-space:nowrap}
 """
 
 CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
@@ -515,9 +517,8 @@ def data_uri(mime: str, data: bytes | str) -> str:
     return f"data:{mime};base64,{base64.b64encode(raw).decode('ascii')}"
 
 
-def img(mime: str, data: bytes | str, alt: str, width: int | None = None) -> str:
-    w = f' width="{width}"' if width else ""
-    return f'<img src="{data_uri(mime, data)}" alt="{esc(alt)}"{w}>'
+def img(mime: str, data: bytes | str, alt: str) -> str:
+    return f'<img src="{data_uri(mime, data)}" alt="{esc(alt)}">'
 
 
 def svg_img(svg: str, alt: str) -> str:
@@ -631,7 +632,9 @@ def section_distributions(col: Collected) -> str:
             continue
         edges, counts, outside = display_bins(hists)
         series = [(f"{f} (n={_int(h.count)})", family_colour(f, fams), c) for f, h, c in zip(fams, hists, counts, strict=True)]
-        cap = esc(feat.note) + (f"; {_int(outside)} value(s) outside the drawn range (above the 99.9th percentile)" if outside else "")
+        cap = esc(feat.note)
+        if outside:
+            cap += f"; {_int(outside)} value(s) outside the drawn range (above the 99.9th percentile)"
         parts.append(f"<figure>{svg_img(svg_histogram(edges, series, f'{feat.label} ({feat.unit})'), feat.label)}"
                      f"<figcaption><b>{esc(feat.label)}</b>: {cap}.</figcaption></figure>")
         for f, h in zip(fams, hists, strict=True):
@@ -639,7 +642,8 @@ def section_distributions(col: Collected) -> str:
                 stat_rows.append((f"{feat.label} ({feat.unit})", f, _int(h.count), f"{h.mean:.3g}", f"{h.min:.3g}",
                                   f"{h.quantile(0.5):.3g}", f"{h.quantile(0.99):.3g}", f"{h.max:.3g}"))
     parts.append("</div>")
-    parts.append(table("distributions", ["quantity", "family", "values", "mean", "min", "median", "p99", "max"], stat_rows, range(2, 8)))
+    head = ["quantity", "family", "values", "mean", "min", "median", "p99", "max"]
+    parts.append(table("distributions", head, stat_rows, range(2, 8)))
     parts.append('<p class="note">Median and p99 are read from fine bins (0.1 m, 0.01 m/s, 0.5 deg/s).</p>')
     return "".join(parts)
 
@@ -740,8 +744,8 @@ def section_scale(col: Collected, episodes: dict[str, dict[str, Any]], max_rows:
              _range([min(s.m_per_unit[0] for s in v), max(s.m_per_unit[1] for s in v)]),
              _range([min(s.confidence[0] for s in v), max(s.confidence[1] for s in v)], ".3f"))
             for (f, d, m), v in sorted(summary.items())]
-    parts.append("<h3>all families, by method</h3>"
-                 + table("scale-methods", ["family", "dataset", "method", "episodes", "samples", "m per unit", "confidence"], rows, range(3, 7)))
+    head = ["family", "dataset", "method", "episodes", "samples", "m per unit", "confidence"]
+    parts.append("<h3>all families, by method</h3>" + table("scale-methods", head, rows, range(3, 7)))
     return "".join(parts)
 
 
@@ -772,7 +776,9 @@ def _stat(v: Any) -> str:
         return "[" + ", ".join(_stat(x) for x in v) + "]"
     if isinstance(v, bool) or v is None:
         return "–" if v is None else str(v)
-    return f"{v:.4g}" if isinstance(v, int | float) else str(v)
+    if isinstance(v, int):
+        return f"{v:,}"
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
 def section_stats(stats: dict[str, Any] | None, note: str | None) -> str:

@@ -83,7 +83,6 @@ ZERO_EPS = 1e-9  # |v| below this is the sketch's zero bucket (m, rad, ...)
 QUANTILES = (0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
 OT_SLOT = 5  # history slot of o_t
 CHANNELS = ("r", "g", "b")
-XY = ["x", "y"]
 FLUSH_ROWS = 8192  # rows of feature values buffered before they are folded into the moments and sketches
 HINT = "run `socnav stats {}`"
 log = logging.getLogger(__name__)
@@ -114,6 +113,7 @@ COLUMNS = ["key", "family", "anchor_stamp_ns", "history_mask", "history_xy_m", "
 
 
 def method_record(seed: int, image_samples: int) -> dict[str, Any]:
+    """stats["method"]: how the numbers were made; parts merge only when theirs are equal."""
     return {
         "moments": "exact count/mean/M2/min/max per component, Chan et al. parallel merge; std = sqrt(M2/count)",
         "quantiles": {"sketch": "ddsketch", "alpha": ALPHA, "zero_threshold": ZERO_EPS,

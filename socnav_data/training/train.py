@@ -5,8 +5,9 @@
 - **Data**: one stream per (dataset, family) of the `train` split (`ShardDataset`, batched, one image
   size); each step draws its stream from the family weights with a generator seeded by (seed, step),
   so the order needs no state but the streams' positions.
-- **Normalisation**: waypoint and goal statistics from the training shards (`dataset_stats`), saved
-  with the run and reused by `--init` (a fine-tuned model keeps the statistics it was trained with).
+- **Normalisation**: waypoint, goal and image (per channel) statistics of the training shards alone
+  (`dataset_stats`, through `socnav_data.stats`: the train split of the weighted families), saved with
+  the run and reused by `--init` (a fine-tuned model keeps the statistics it was trained with).
 - **Optimisation**: AdamW (betas 0.9/0.95, weight decay 0.1 on matrices), linear warmup then cosine
   decay, gradient clipping, bf16 autocast where the device supports it (CUDA with bf16).
 - **Determinism and exact resume**: every random draw of a step comes from generators seeded by
@@ -41,6 +42,7 @@ from ..config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveIn
 from ..errors import SocnavError
 from ..io.shards import read_columns
 from ..manifest import read_manifest, write_json_atomic
+from ..stats import IMAGE_FEATURE, compute_stats, merge_stats, normaliser
 from .dataset import FAMILIES, ShardDataset
 from .grpo import GRPOSpec, GRPOStep, MapIndex
 from .model import ModelSpec, Normaliser, Policy, count_parameters
@@ -194,29 +196,31 @@ def _streams(spec: TrainSpec, data: list[Path]) -> tuple[list[_Stream], np.ndarr
 
 
 def dataset_stats(data: list[Path], families: tuple[str, ...] = FAMILIES) -> Normaliser:
-    """Waypoint and goal statistics (mean, std per component, metres) over the valid waypoints of the
-    training shards; images keep the fixed normalisation of `Normaliser`."""
-    xy: list[np.ndarray] = []
-    goal: list[np.ndarray] = []
+    """The normaliser from the dataset statistics (`socnav_data.stats`) of the training shards alone
+    (train split, the weighted families; several datasets merged exactly): waypoint and goal mean and
+    std per component over valid entries (metres), image mean and std per channel on the stats' seeded
+    subsample of o_t frames."""
+    parts = []
     for root in data:
-        for f in read_manifest(root)["files"]:
-            if f["split"] != "train" or f["family"] not in families:
-                continue
-            cols = read_columns(root / f["path"], ["future_xy_m", "future_mask", "goal_xy_m"])
-            fut = np.asarray(cols["future_xy_m"], dtype=np.float64).reshape(-1, 5, 2)
-            mask = np.asarray(cols["future_mask"], dtype=bool).reshape(-1, 5)
-            xy.append(fut[mask])
-            goal.append(np.asarray(cols["goal_xy_m"], dtype=np.float64).reshape(-1, 2))
-    if not xy or not sum(a.shape[0] for a in xy):
+        train = [f["path"] for f in read_manifest(root)["files"] if f["split"] == "train" and f["family"] in families]
+        if train:
+            parts.append(compute_stats(root, files=train))
+    stats = merge_stats(parts) if len(parts) > 1 else (parts[0] if parts else None)
+    count = stats["features"]["future_xy_m"]["all"]["count"] if stats else 0
+    if not count:
         raise TrainingError(None, None, "no training waypoints to compute statistics from")
-    pts, gs = np.concatenate(xy), np.concatenate(goal)
 
-    def pair(v: np.ndarray) -> tuple[float, float]:
-        return (round(float(v[0]), 6), round(float(v[1]), 6))
+    def pair(feature: str, floor: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        mean, std = normaliser(stats, feature)
+        return tuple(round(float(v), 6) for v in mean), tuple(round(float(v), 6) for v in np.maximum(std, floor))
 
-    return Normaliser(xy_mean=pair(pts.mean(0)), xy_std=pair(np.maximum(pts.std(0), 1e-3)),
-                      goal_mean=pair(gs.mean(0)), goal_std=pair(np.maximum(gs.std(0), 1e-3)),
-                      extra={"waypoints": float(pts.shape[0]), "samples": float(gs.shape[0])})
+    xy_mean, xy_std = pair("future_xy_m", 1e-3)
+    goal_mean, goal_std = pair("goal_xy_m", 1e-3)
+    norm = {"xy_mean": xy_mean, "xy_std": xy_std, "goal_mean": goal_mean, "goal_std": goal_std}
+    if stats["images"]["all"]["frames"]:
+        norm["image_mean"], norm["image_std"] = pair(IMAGE_FEATURE, 1e-2)
+    return Normaliser(**norm, extra={"waypoints": float(count), "samples": float(stats["rows"]["all"]),
+                                     "image_frames": float(stats["images"]["all"]["frames"])})
 
 
 def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
