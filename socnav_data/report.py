@@ -716,7 +716,7 @@ def section_scale(col: Collected, episodes: dict[str, dict[str, Any]], max_rows:
     parts = ['<h2 id="scale">Scale records</h2>'
              '<p class="note">How each Episode\'s trajectory got its metric scale, as its samples carry it '
              "(<code>scale_method</code>, <code>scale_m_per_unit</code>, <code>scale_confidence</code>)."]
-    parts.append(" Relative uncertainty and cross-checks come from the Episodes' <code>episode.json</code>."
+    parts.append(" Relative uncertainty and cross-checks come from the Episodes' scale records."
                  if episodes else " Relative uncertainty (<code>uncertainty_rel</code>) and cross-checks live in the "
                  "Episodes' <code>episode.json</code>: pass their folders to show them.")
     parts.append("</p>")
@@ -814,12 +814,17 @@ def section_stats(stats: dict[str, Any] | None, note: str | None) -> str:
             "(vectors as [x, y]).</p>" + '<div class="scroll">' + table("stats", head, rows, range(2, len(head))) + "</div>")
 
 
+def _manifest_scales(manifest: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Episode id -> scale record, where the manifest's input entries carry one (`inputs[i]["scale"]`)."""
+    return {str(i["id"]): i["scale"] for i in manifest.get("inputs", []) if isinstance(i.get("scale"), dict)}
+
+
 def _episode_scales(paths: Sequence[Path]) -> dict[str, dict[str, Any]]:
     """Episode id -> the scale record of its episode.json, for Episodes under `paths`."""
     from .episode import find_episodes
 
     out: dict[str, dict[str, Any]] = {}
-    for d in find_episodes(paths):
+    for d in find_episodes(paths) if paths else []:
         try:
             rec = json.loads((d / "episode.json").read_text())
         except (OSError, ValueError):
@@ -869,7 +874,7 @@ def build_report(
     body = [
         section_overview(name, manifest, col), section_counts(manifest), section_categories(col),
         section_distributions(col), section_trajectories(col, max_rows_plotted), section_observations(rows_by_family),
-        section_skipped(manifest), section_scale(col, _episode_scales(episodes) if episodes else {}),
+        section_skipped(manifest), section_scale(col, {**_manifest_scales(manifest), **_episode_scales(episodes)}),
         section_stats(stats, stats_note),
     ]
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"

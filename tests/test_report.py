@@ -154,7 +154,7 @@ def test_category_shares(dataset, page):
         assert rows[k][2] == f"{100 * counts[k] / n:.1f} %"
 
 
-def test_scale_records_and_skipped(dataset, episodes, page):
+def test_scale_records_and_skipped(dataset, episodes, page, tmp_path):
     t = Tables(page)
     video = t.tables["scale-video"]
     assert video[1][:5] == ["street_s00", "web_video", "camera_height", "1.4", "0.670"]
@@ -164,6 +164,15 @@ def test_scale_records_and_skipped(dataset, episodes, page):
     # Without the Episode folders the page still shows the samples' scale columns.
     bare = Tables(build_report(dataset)).tables["scale-video"]
     assert bare[1][:5] == video[1][:5] and bare[1][5] == "–"
+    # Or from the manifest, where its input entries carry the Episodes' scale records.
+    ds = tmp_path / "ds"
+    shutil.copytree(dataset, ds)
+    m = read_manifest(ds)
+    for inp in m["inputs"]:
+        if inp["id"] == "street_s00":
+            inp["scale"] = {"method": "camera_height", "metres_per_unit": 1.4, "confidence": 0.67, "uncertainty_rel": 0.25}
+    write_json_atomic(ds / "_manifest.json", m)
+    assert Tables(build_report(ds)).tables["scale-video"][1][5] == "25.0 %"
     skipped = {r[0]: r for r in t.tables["skipped"][1:]}
     codes = {s["code"] for s in read_manifest(dataset)["skipped"]}
     assert codes and set(skipped) == codes
