@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from socnav_data.card import write_card
 from socnav_data.config import PositiveInt, raise_problems
 from socnav_data.episode import read_episode
 from socnav_data.errors import NoSamplesError, SocnavError
@@ -26,7 +27,6 @@ from socnav_data.pose_checks import PoseChecks, drop_across_jumps, pose_jump_spa
 from socnav_data.samples import GOAL_POLICIES, LAYOUTS, SAMPLE_SCHEMA, BuildStats, SampleSpec, build_samples
 from socnav_data.schemas import load_schema
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
-from socnav_data.card import write_card
 from socnav_data.stats import compute_stats, write_stats
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
@@ -198,7 +198,7 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, overwrite: bool, worker
     write_manifest(staging, manifest)
     # Beside the manifest, committed with it: statistics (mergeable; the trainer's normalisation) and the card.
     write_stats(staging, compute_stats(staging, progress=progress))
-    write_card(staging)
+    write_card(staging, name=out_dir.name)
     commit_output(staging, out_dir)
     summary = _summary(manifest)
     log.info(summary)

@@ -203,5 +203,6 @@ def _summary(manifest: dict[str, Any], skipped: bool = False) -> str:
     head = f"export {fmt} (up to date)" if skipped else f"export {fmt}"
     splits = " ".join(f"{k}={v}" for k, v in c.get("by_split", {}).items())
     drops = " ".join(f"{k}={v}" for k, v in st["dropped"].items()) or "none"
-    return (f"{head}: frames={c['total']} {UNITS[fmt]}={st[UNITS[fmt]]} from {st['episodes']} source episode(s) ({st['source']['kind']}), "
-            f"files={len(manifest['files'])} {splits} dropped: {drops} skipped={len(manifest['skipped'])}")
+    return (f"{head}: frames={c['total']} {UNITS[fmt]}={st[UNITS[fmt]]} from {st['episodes']} "
+            f"{st['source']['kind']} episode(s), files={len(manifest['files'])} {splits} dropped: {drops} "
+            f"skipped={len(manifest['skipped'])}")

@@ -15,7 +15,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from socnav_data.report import samples_manifest, write_report
+from socnav_data.manifest import samples_manifest
+from socnav_data.report import write_report
 
 from ._stage import StageResult
 

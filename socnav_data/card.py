@@ -344,7 +344,7 @@ def write_card(dataset_dir: Path, manifest: dict[str, Any] | None = None, name: 
     """
     dataset_dir = Path(dataset_dir)
     if manifest is None:
-        from .report import samples_manifest
+        from .manifest import samples_manifest
 
         manifest = samples_manifest(dataset_dir)
     text = dataset_card(dataset_dir, manifest, name)

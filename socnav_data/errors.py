@@ -130,6 +130,12 @@ class NoSamplesError(SocnavError):
     code = "no_samples"
 
 
+class NotASamplesDatasetError(SocnavError):
+    """The folder is not a point-goal samples dataset (no build_samples manifest of that kind)."""
+
+    code = "not_a_samples_dataset"
+
+
 class ValidationFailed(SocnavError):
     """`validate` found problems; `problems` holds every one of them."""
 

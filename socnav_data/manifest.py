@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from .errors import SocnavError
-from .schemas import check_record
+from .errors import NotASamplesDatasetError, SocnavError
+from .schemas import POINT_GOAL_KINDS, check_record
 
 MANIFEST_NAME = "_manifest.json"
 MANIFEST_SCHEMA = "manifest.v1"
@@ -117,3 +117,25 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     """Read and check `folder/_manifest.json`."""
     return read_json_record(Path(folder) / MANIFEST_NAME, MANIFEST_SCHEMA, SocnavError,
                             "the stage did not finish; rerun it", missing="manifest missing")
+
+
+SAMPLES_STAGE = "build_samples"
+
+
+def samples_manifest(dataset_dir: Path) -> dict[str, Any]:
+    """The checked `_manifest.json` of a point-goal samples dataset (a build-samples output).
+
+    Raises `NotASamplesDatasetError` naming what the folder is instead, and what to point at.
+    """
+    dataset_dir = Path(dataset_dir)
+    hint = "point it at the output folder of build-samples (the one holding _manifest.json and {family}/ shards)"
+    if not dataset_dir.is_dir():
+        raise NotASamplesDatasetError(dataset_dir, None, "no such folder", hint)
+    if not (dataset_dir / MANIFEST_NAME).is_file():
+        raise NotASamplesDatasetError(dataset_dir, None, f"no {MANIFEST_NAME}: not a dataset folder", hint)
+    manifest = read_manifest(dataset_dir)
+    stage, kind = manifest.get("stage"), manifest.get("kind")
+    if stage != SAMPLES_STAGE or kind not in POINT_GOAL_KINDS:
+        raise NotASamplesDatasetError(dataset_dir, "kind", f"written by stage {stage} (kind {kind}), not a "
+                                      f"{SAMPLES_STAGE} dataset of point-goal samples ({', '.join(POINT_GOAL_KINDS)})", hint)
+    return manifest

@@ -37,11 +37,9 @@ from .categories import CATEGORIES, categories_of
 from .errors import SocnavError
 from .io.images import encode_jpeg, encode_png, resize_rgb
 from .io.shards import iter_row_groups, open_shard, read_row_group, row_jpegs, table_columns
-from .manifest import MANIFEST_NAME, read_manifest
+from .manifest import samples_manifest
 from .plots import _tile, _top_down
-from .schemas import POINT_GOAL_KINDS
 
-SAMPLES_STAGE = "build_samples"
 # CityWalker's benchmark (the paper's Table 1): share of test samples per scenario category.
 CITYWALKER_SHARES = {"turn": 0.08, "crossing": 0.12, "detour": 0.12, "proximity": 0.06, "crowd": 0.07, "other": 0.55}
 FAMILY_COLOURS = {"video": "#d9731a", "real": "#2c7fb8", "sim": "#31a354"}
@@ -54,31 +52,6 @@ LIGHT_COLUMNS = [
 THUMB_H, THUMB_W = 96, 150  # observation thumbnails fit in this box, pixels
 TOP_DOWN_PX = 120
 HIST_BINS = 40
-
-
-class NotASamplesDatasetError(SocnavError):
-    """The folder is not a point-goal samples dataset (no build_samples manifest of that kind)."""
-
-    code = "not_a_samples_dataset"
-
-
-def samples_manifest(dataset_dir: Path) -> dict[str, Any]:
-    """The checked `_manifest.json` of a point-goal samples dataset.
-
-    Raises `NotASamplesDatasetError` naming what the folder is instead, and what to point at.
-    """
-    dataset_dir = Path(dataset_dir)
-    hint = "point it at the output folder of build-samples (the one holding _manifest.json and {family}/ shards)"
-    if not dataset_dir.is_dir():
-        raise NotASamplesDatasetError(dataset_dir, None, "no such folder", hint)
-    if not (dataset_dir / MANIFEST_NAME).is_file():
-        raise NotASamplesDatasetError(dataset_dir, None, f"no {MANIFEST_NAME}: not a dataset folder", hint)
-    manifest = read_manifest(dataset_dir)
-    stage, kind = manifest.get("stage"), manifest.get("kind")
-    if stage != SAMPLES_STAGE or kind not in POINT_GOAL_KINDS:
-        raise NotASamplesDatasetError(dataset_dir, "kind", f"written by stage {stage} (kind {kind}), not a "
-                                      f"{SAMPLES_STAGE} dataset of point-goal samples ({', '.join(POINT_GOAL_KINDS)})", hint)
-    return manifest
 
 
 # ---------------------------------------------------------------------------------------- accumulators

@@ -73,8 +73,7 @@ from .categories import CATEGORIES, categories_of
 from .errors import ConfigError, ShardError, SocnavError
 from .io.jpeg import decode_rgb
 from .io.shards import iter_row_groups, open_shard, read_row_group, row_jpegs, table_columns
-from .manifest import MANIFEST_NAME, read_manifest, write_json_atomic
-from .schemas import POINT_GOAL_KINDS
+from .manifest import MANIFEST_NAME, read_manifest, samples_manifest, write_json_atomic
 
 STATS_NAME = "stats.json"
 STATS_KIND = "stats.point_goal.v1"
@@ -467,19 +466,6 @@ def _measure_images(root: Path, entries: list[dict[str, Any]], jpeg_cols: list[l
 
 
 # --- dataset level ------------------------------------------------------------------------------------
-
-def samples_manifest(dataset_dir: Path) -> dict[str, Any]:
-    """The manifest of a point-goal samples folder; a typed error saying what to point at otherwise."""
-    what = "point it at a build-samples output (a folder whose _manifest.json has kind sample.point_goal.*)"
-    if not (dataset_dir / MANIFEST_NAME).is_file():
-        raise SocnavError(dataset_dir / MANIFEST_NAME, None, "manifest missing: not a dataset folder", what)
-    manifest = read_manifest(dataset_dir)
-    kind = manifest.get("kind")
-    if kind not in POINT_GOAL_KINDS:
-        raise SocnavError(dataset_dir / MANIFEST_NAME, "kind", f"'{kind}' is not a point-goal samples dataset "
-                          f"({', '.join(POINT_GOAL_KINDS)}): stats are computed for point-goal samples only", what)
-    return manifest
-
 
 def _select(dataset_dir: Path, manifest: dict[str, Any], files: Sequence[str | Path] | None) -> list[dict[str, Any]]:
     listed = {f["path"]: f for f in manifest["files"]}

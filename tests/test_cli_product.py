@@ -63,7 +63,8 @@ def tree(tmp_path_factory, episodes_dir) -> Path:
 
 def test_build_samples_writes_stats_and_a_card(tree):
     ds = tree / "samples"
-    assert json.loads((ds / "stats.json").read_text())["rows"]["all"] == json.loads((ds / "_manifest.json").read_text())["counts"]["total"]
+    total = json.loads((ds / "_manifest.json").read_text())["counts"]["total"]
+    assert json.loads((ds / "stats.json").read_text())["rows"]["all"] == total
     assert (ds / "README.md").read_text().startswith("---\n")
 
 

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import psutil
-import pyarrow.parquet as pq
 import pytest
 
 from pipelines import build_samples, convert_logs

@@ -20,11 +20,11 @@ import pytest
 from pipelines import build_samples
 from pipelines import report as report_stage
 from socnav_data.categories import CATEGORIES, categories_of
+from socnav_data.errors import NotASamplesDatasetError
 from socnav_data.io.shards import read_columns
 from socnav_data.manifest import read_manifest, write_json_atomic
 from socnav_data.report import (
     CITYWALKER_SHARES,
-    NotASamplesDatasetError,
     StreamHist,
     build_report,
     display_bins,

@@ -215,7 +215,10 @@ def test_merge_of_subsets_equals_whole(dataset, stats):
 def test_same_dataset_gives_identical_bytes_and_rerun_is_skipped(dataset, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(dataset, copy)
+    built = (copy / STATS_NAME).read_bytes()  # build-samples wrote it
+    (copy / STATS_NAME).unlink()
     first = dataset_stats.run(copy, progress=False)
+    assert (copy / STATS_NAME).read_bytes() == built
     assert not first.skipped and "rows=" in first.summary and first.counts["rows"] == read_manifest(copy)["counts"]["total"]
     data = (copy / STATS_NAME).read_bytes()
     json.loads(data, parse_constant=lambda c: pytest.fail(f"{c} in stats.json"))  # strict JSON: no NaN/Infinity
@@ -336,13 +339,13 @@ def test_missing_and_corrupt_stats_are_typed_errors(dataset, tmp_path):
 
 
 def test_wrong_kind_folder_is_refused(dataset, tmp_path, episodes_dir):
-    with pytest.raises(SocnavError, match="manifest missing: not a dataset folder .*build-samples output"):
+    with pytest.raises(SocnavError, match="no _manifest.json: not a dataset folder .*build-samples"):
         dataset_stats.run(episodes_dir, progress=False)
     other = tmp_path / "other"
     other.mkdir()
     manifest = json.loads((dataset / MANIFEST_NAME).read_text())
     manifest["kind"] = "sample.traversability.v1"
     (other / MANIFEST_NAME).write_text(json.dumps(manifest))
-    with pytest.raises(SocnavError, match=r"\[kind\]: 'sample.traversability.v1' is not a point-goal samples dataset"):
+    with pytest.raises(SocnavError, match=r"\[kind\]: written by stage build_samples \(kind sample.traversability.v1\), not a build_samples dataset"):
         dataset_stats.run(other, progress=False)
     assert not (other / STATS_NAME).exists()

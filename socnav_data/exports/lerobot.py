@@ -61,7 +61,7 @@ from ..episode import read_episode
 from ..errors import EpisodeError
 from ..geometry import NS_PER_S, Pose2D, to_robot_frame
 from ..io.jpeg import decode_rgb
-from ..manifest import sha256_file, write_json_atomic
+from ..manifest import sha256_file
 from . import ExportResult, SampleRow, episode_frames, frame_poses, iter_samples, median_interval_ns, scan_samples
 
 CODEBASE_VERSION = "v3.0"
@@ -444,11 +444,11 @@ class LeRobotWriter:
             "video_path": None,
             "features": self.features,
         }
-        write_json_atomic(self.root / "meta" / "info.json", info)
+        _write_json(self.root / "meta" / "info.json", info)
         self._record("meta/info.json", 0)
         stats = {k: _stats_json(ft, self._running[k].result()) for k, ft in self.features.items()
                  if self._running[k].n > 0}
-        write_json_atomic(self.root / "meta" / "stats.json", stats)
+        _write_json(self.root / "meta" / "stats.json", stats)
         self._record("meta/stats.json", 0)
         return sorted(self._files, key=lambda f: f["path"])
 
@@ -513,6 +513,13 @@ class LeRobotWriter:
     def _record(self, rel: str, samples: int) -> None:
         path = self.root / rel
         self._files.append({"path": rel, "sha256": sha256_file(path), "bytes": path.stat().st_size, "samples": samples})
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    """JSON in the dict's own order (features as LeRobot lists them: the defaults last), as LeRobot's
+    `write_json` indents it; the staging folder makes it atomic."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=4, ensure_ascii=False) + "\n")
 
 
 def _empty_image_stats() -> dict[str, np.ndarray]:
