@@ -123,9 +123,19 @@ def _build_unit(unit: _Unit) -> dict[str, Any]:
         "anchors": stats.anchors,
         "dropped": dict(sorted(stats.dropped.items())),
         "tags": dict(sorted(tags.items())),
+        # Provenance for the manifest's inputs (and so the dataset card and report).
+        "license": ep.meta.source.get("license") if isinstance(ep.meta.source, dict) else None,
+        "scale": _scale_record(ep.meta.scale),
     }
     write_json_atomic(out.with_suffix(".json"), info)
     return info
+
+
+def _scale_record(scale: Any) -> dict[str, Any]:
+    """An Episode's scale record as the manifest lists it per input (the report's scale table)."""
+    return {"method": scale.method, "metres_per_unit": scale.metres_per_unit, "confidence": scale.confidence,
+            "uncertainty_rel": scale.uncertainty_rel,
+            "checks": [{"method": c.method, "metres_per_unit": c.metres_per_unit, "agrees": c.agrees} for c in scale.checks]}
 
 
 def run(
@@ -244,13 +254,22 @@ def _manifest(cfg, chash, inputs_list, digest, files, infos, splits, skipped) ->
         anchors += info["anchors"]
     counts: dict[str, Any] = {"total": sum(f["samples"] for f in files)}
     counts.update({k: dict(sorted(v.items())) for k, v in by.items()})
+    # Each input with its provenance (the digest covers id and sha256 only); licences by dataset.
+    described = []
+    licenses: dict[str, set[str]] = {}
+    for entry in inputs_list:
+        info = infos.get(entry["id"], {})
+        described.append({**entry, **{k: info[k] for k in ("dataset", "license", "scale") if info.get(k) is not None}})
+        if info.get("license"):
+            licenses.setdefault(info["dataset"], set()).add(info["license"])
     return {
         "stage": STAGE,
         "kind": cfg.schema,
         "config": config_dict(cfg),
         "config_hash": chash,
-        "inputs": inputs_list,
+        "inputs": described,
         "inputs_digest": digest,
+        "licenses": {ds: " AND ".join(sorted(ids)) for ds, ids in sorted(licenses.items())},
         "files": files,
         "counts": counts,
         "splits": splits,

@@ -204,5 +204,5 @@ def _summary(manifest: dict[str, Any], skipped: bool = False) -> str:
     splits = " ".join(f"{k}={v}" for k, v in c.get("by_split", {}).items())
     drops = " ".join(f"{k}={v}" for k, v in st["dropped"].items()) or "none"
     return (f"{head}: frames={c['total']} {UNITS[fmt]}={st[UNITS[fmt]]} from {st['episodes']} "
-            f"{st['source']['kind']} episode(s), files={len(manifest['files'])} {splits} dropped: {drops} "
+            f"source episode(s) ({st['source']['kind']} input), files={len(manifest['files'])} {splits} dropped: {drops} "
             f"skipped={len(manifest['skipped'])}")

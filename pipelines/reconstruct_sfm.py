@@ -86,6 +86,9 @@ class Config:
     max_frame_gap_s: PositiveFloat = 1.5  # a longer hole in the frames (not a stop) ends a segment
     camera_height_rel_sd: NonNegativeFloat = 0.10  # how far the height prior may be off (1 sigma), for the uncertainty
     estimated_focal_rel_sd: NonNegativeFloat = 0.08  # COLMAP's self-calibration on short forward clips: 4.5-8.8 % off
+    # The footage's licence as its source states it (an SPDX id such as CC-BY-4.0): recorded in each
+    # Episode's source.license, carried to the samples' manifest and dataset card. Empty: not recorded.
+    license: str = ""
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -502,7 +505,7 @@ def _write(rec, folder, seg: Segment, part, k: int, cfg: Config, tmp: Path) -> d
         source={"files": [{"name": rec["source"]["name"], "sha256": rec["source"]["sha256"], "bytes": rec["source"]["bytes"]}],
                 "streams": {"video": rec["source"]["name"]},
                 "time_source": SEQUENCE_TIME.get(rec["source"].get("time_source", ""), "pts"),
-                "time_range_ns": [int(pt[0]), int(pt[-1])]},
+                "time_range_ns": [int(pt[0]), int(pt[-1])], **({"license": cfg.license} if cfg.license else {})},
         filters=tuple({"name": n, "dropped": int(c)} for n, c in sorted(rec["counts"].items())
                       if n in ("textureless", "blurred", "near_duplicate")),
         tags=tuple(spans), max_gap_s=cfg.max_frame_gap_s,

@@ -16,6 +16,7 @@ import pytest
 from pipelines import build_samples
 from pipelines._stage import partial_dir
 from pipelines._units import scan_episodes
+from socnav_data.card import dataset_card
 from socnav_data.errors import ConfigError, OutputExistsError
 from socnav_data.manifest import read_manifest
 from socnav_data.samples import SampleSpec
@@ -29,7 +30,13 @@ CFG = build_samples.PRESETS["small"]
 
 
 def _tree_bytes(root: Path) -> dict[str, bytes]:
-    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    """Every file's bytes; the card's with the folder's name taken out (it names the folder in its title
+    and loading snippets: the one thing that may differ between two folders of the same data)."""
+    out = {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    if "README.md" in out:
+        assert out["README.md"] == dataset_card(root, read_manifest(root)).encode()  # the card of these shards
+        out["README.md"] = dataset_card(root, read_manifest(root), name="<folder>").encode()
+    return out
 
 
 def test_output_validates_and_counts_agree(tmp_path, episodes_dir):

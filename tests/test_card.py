@@ -147,3 +147,31 @@ def test_card_from_a_staging_folder(dataset, tmp_path):
     assert write_card(staging, m).read_text() == want  # the staging name `.samples.partial` is recognised
     if (dataset / CARD_NAME).exists():  # the card build-samples wrote into its staging folder
         assert (dataset / CARD_NAME).read_text() == want
+
+
+def test_licences_travel_from_the_episodes_to_the_manifest_and_card(episodes_dir, tmp_path):
+    """An Episode's source.license (set by convert-logs/reconstruct `--set license=...`) reaches the
+    samples' manifest (per input and by dataset) and the card's front matter."""
+    eps = tmp_path / "eps"
+    shutil.copytree(episodes_dir, eps)
+    for d in sorted(eps.iterdir()):
+        rec = json.loads((d / "episode.json").read_text())
+        rec["source"]["license"] = "CC-BY-4.0"
+        (d / "episode.json").write_text(json.dumps(rec))
+    out = tmp_path / "samples"
+    build_samples.run(build_samples.PRESETS["small"], [eps], out, progress=False)
+    m = read_manifest(out)
+    assert set(m["licenses"].values()) == {"CC-BY-4.0"}
+    assert all(inp["license"] == "CC-BY-4.0" and inp["dataset"] for inp in m["inputs"])
+    assert _front_matter((out / CARD_NAME).read_text())["license"] == "cc-by-4.0"
+
+
+def test_convert_logs_records_the_licence_it_is_given(tmp_path):
+    from cli.main import main
+    from socnav_data.logs.synthetic_logs import BagSpec, write_bag
+
+    bag = write_bag(tmp_path / "spot.bag", BagSpec())
+    out = tmp_path / "eps"
+    assert main(["convert-logs", str(bag), "--preset", "scand_spot", "--set", "license=CC-BY-4.0", "--out", str(out), "-q"]) == 0
+    recs = [json.loads(p.read_text()) for p in sorted(out.glob("*/episode.json"))]
+    assert recs and all(r["source"]["license"] == "CC-BY-4.0" for r in recs)

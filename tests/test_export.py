@@ -35,6 +35,7 @@ from socnav_data.geometry import NS_PER_S, align_2d, wrap_angle
 from socnav_data.io.jpeg import decode_rgb
 from socnav_data.io.shards import read_wide
 from socnav_data.manifest import read_manifest, tree_digest
+from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
 
 INFO_KEYS = {"codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "chunks_size",
@@ -495,3 +496,13 @@ def test_lerobot_refuses_a_second_image_size(tmp_path, episodes_dir):
     assert [(s["item"], s["code"]) for s in res.manifest["skipped"]] == [("walk_z9", "image_size_mismatch")]
     res = export.run("vint", tmp_path / "in", tmp_path / "vint", progress=False)  # ViNT takes any size
     assert res.manifest["stats"]["trajectories"] == 2
+
+
+def test_vint_trajectory_names_never_collide(tmp_path, odd_episodes, episodes_dir):
+    """An Episode named like another's numbered run ("holey_0") keeps both, in either order."""
+    shutil.copytree(odd_episodes / "holey", tmp_path / "in" / "holey")
+    _with_pose_hole(episodes_dir / "walk_b0", tmp_path / "in", "holey_0", (30.0, 31.0))  # no hole: one run
+    export.run("vint", tmp_path / "in", tmp_path / "vint", progress=False, splits=SplitSpec(1.0, 0.0, 0.0))
+    names = _traj_names(tmp_path / "vint")["train"]
+    assert names == ["holey_0", "holey_1", "holey_0_0"]
+    assert len(_vint_read(tmp_path / "vint", "holey_0_0")[0]["position"]) == 100

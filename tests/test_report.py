@@ -161,9 +161,10 @@ def test_scale_records_and_skipped(dataset, episodes, page, tmp_path):
     assert video[1][5] == "10.0 %" and "walking_speed 1.39 agrees" in video[1][6]
     methods = {r[2] for r in t.tables["scale-methods"][1:]}
     assert methods == {"camera_height", "synthetic"}
-    # Without the Episode folders the page still shows the samples' scale columns.
+    # Without the Episode folders: the manifest's input entries carry each Episode's scale record.
+    assert all("scale" in inp for inp in read_manifest(dataset)["inputs"])
     bare = Tables(build_report(dataset)).tables["scale-video"]
-    assert bare[1][:5] == video[1][:5] and bare[1][5] == "–"
+    assert bare[1][:6] == video[1][:6]
     # Or from the manifest, where its input entries carry the Episodes' scale records.
     ds = tmp_path / "ds"
     shutil.copytree(dataset, ds)

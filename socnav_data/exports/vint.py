@@ -9,13 +9,15 @@ Their loader (vint_train/data/vint_dataset.py) opens `{data_folder}/{traj}/{i}.j
 and reads `traj_data["position"]` and `traj_data["yaw"]` (metres, radians; `to_local_coords` turns them
 into waypoints in the frame at t); `stamp_ns` is ours (their loader ignores it). `_splits` and the other
 underscore names cannot clash with a trajectory (Episode ids start with a letter or digit). The pickle is
-protocol 4 of a plain dict of contiguous numpy arrays: the same trajectory gives the same bytes.
+protocol 4 of a plain dict of numpy arrays, written so that NumPy 1.x loads it too (their environment is
+Python 3.8; see `_PortablePickler`): the same trajectory gives the same bytes.
 
 ViNT counts time in frames (`waypoint_spacing`), so a trajectory is a run of evenly spaced frames: a
 hole longer than `max_gap_factor` times the nominal spacing (an Episode's median frame interval, the
 samples' anchor period), or a frame without a pose or a whole JPEG, ends it and the next run starts
 another. An Episode (or a samples episode) with one run gives the trajectory `{episode_id}`; with more,
-`{episode_id}_{k}` (k = 0, 1, ...). Runs shorter than `min_frames` are dropped (counted).
+`{episode_id}_{k}` (k = 0, 1, ...; a number another episode's trajectory holds is passed over). Runs
+shorter than `min_frames` are dropped (counted).
 
 From **Episodes**: position and yaw are the Episode's world-frame pose at each frame's own time.
 From a **samples dataset**: one frame per sample (its o_t). Poses are chained: sample k+1 holds sample k's
@@ -28,6 +30,7 @@ new trajectory. Splits: the samples' own; from Episodes, by recording (`SplitSpe
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import pickle
 import shutil
@@ -64,12 +67,26 @@ class VintOptions:
     max_gap_factor: Annotated[float, Gt(1.0)] = 1.5  # a hole longer than this x the nominal spacing splits a run
 
 
+class _PortablePickler(pickle.Pickler):
+    """Pickles arrays as `numpy.array(nested list, dtype)`, which NumPy 1.x loads as well as 2.x: NumPy 2's
+    own array pickles name `numpy._core.multiarray`, which NumPy 1.x lacks (numpy/numpy#28340), and
+    visualnav-transformer's environment is Python 3.8, so NumPy <= 1.24. Values round-trip exactly
+    (floats are pickled as 8-byte doubles)."""
+
+    def reducer_override(self, obj: Any) -> Any:
+        if isinstance(obj, np.ndarray):
+            return np.array, (obj.tolist(), obj.dtype.str)
+        return NotImplemented
+
+
 def traj_data_bytes(position: np.ndarray, yaw: np.ndarray, stamp_ns: np.ndarray) -> bytes:
-    """The bytes of a traj_data.pkl (deterministic: protocol 4, fixed key order, contiguous arrays)."""
-    data = {"position": np.ascontiguousarray(position, dtype=np.float64).reshape(-1, 2),
-            "yaw": np.ascontiguousarray(yaw, dtype=np.float64).reshape(-1),
-            "stamp_ns": np.ascontiguousarray(stamp_ns, dtype=np.int64).reshape(-1)}
-    return pickle.dumps(data, protocol=PICKLE_PROTOCOL)
+    """The bytes of a traj_data.pkl (deterministic: protocol 4, fixed key order, portable arrays)."""
+    data = {"position": np.asarray(position, dtype=np.float64).reshape(-1, 2),
+            "yaw": np.asarray(yaw, dtype=np.float64).reshape(-1),
+            "stamp_ns": np.asarray(stamp_ns, dtype=np.int64).reshape(-1)}
+    buf = io.BytesIO()
+    _PortablePickler(buf, protocol=PICKLE_PROTOCOL).dump(data)
+    return buf.getvalue()
 
 
 class _Run:
@@ -114,16 +131,13 @@ class _Trajectories:
         self.names, self.totals = names, totals  # shared across episodes: names per split, [path m, steps]
         self.kept: list[tuple[str, _Run]] = []
         self.run: _Run | None = None
-        self.lost = False  # a run whose name another trajectory holds
+        self.k = 0  # the next run's number
 
     def add(self, jpeg: bytes, x: float, y: float, yaw: float, stamp_ns: int) -> None:
         if self.run is None:
-            name = f"{self.id}_{len(self.kept)}"
-            if (self.root / name).exists():
-                self.lost = True
-                self.res.dropped["trajectory_name_taken"] += 1
-                return
-            self.run = _Run(self.root / name)
+            while (self.root / f"{self.id}_{self.k}").exists():  # another episode's trajectory (id "x_0")
+                self.k += 1
+            self.run = _Run(self.root / f"{self.id}_{self.k}")
         self.run.add(jpeg, x, y, yaw, stamp_ns)
 
     def cut(self) -> None:
@@ -139,6 +153,7 @@ class _Trajectories:
         self.totals[0] += length
         self.totals[1] += len(run) - 1
         self.kept.append((run.folder.name, run))
+        self.k += 1
 
     def finish(self, dataset: str, family: str) -> list[dict[str, Any]]:
         """Close the last run, name the runs, count them; returns their manifest records."""

@@ -26,6 +26,9 @@ class LogPreset:
     """How one kind of robot log becomes Episodes (every field can be overridden with --set)."""
 
     dataset: str = "ros"
+    # The logs' licence as their source states it (an SPDX id such as CC-BY-4.0, e.g. --set license=CC-BY-4.0):
+    # recorded in each Episode's source.license, carried to the samples' manifest and dataset card.
+    license: str = ""
     # Topics, tried in order (empty: discover by message type).
     pose_topics: tuple[str, ...] = ()
     image_topics: tuple[str, ...] = ()

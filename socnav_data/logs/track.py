@@ -213,7 +213,7 @@ def _write_one(track: Track, cfg: LogPreset, out_dir: Path, a: int, b: int, part
         id=ep_id, family="real", dataset=cfg.dataset, recording_id=track.recording_id, camera=cam,
         scale=ScaleRecord(method=track.scale_method, metres_per_unit=1.0, confidence=1.0),
         source={"files": track.source_files, "streams": dict(track.streams), "time_source": track.time_source,
-                "time_range_ns": [int(t[0]), int(t[-1])]},
+                "time_range_ns": [int(t[0]), int(t[-1])], **({"license": cfg.license} if cfg.license else {})},
         filters=tuple(_filters(track.counts, cfg)),
         tags=tuple(TagSpan("stationary", s, e) for s, e in spans),
         max_gap_s=cfg.max_gap_s,
