@@ -337,6 +337,17 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from pipelines import export
+
+    cfg = apply_overrides(_preset(export.PRESETS, args.format), args.set)
+    if _show_config(args, cfg):
+        return 0
+    res = export.run_config(cfg, Path(args.input), Path(args.out), overwrite=args.overwrite, progress=not args.quiet,
+                            verify=args.verify)
+    return _finish(res)
+
+
 def _positive_int(text: str) -> int:
     v = int(text)
     if v < 1:
@@ -635,6 +646,22 @@ def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="which samples the plots show (default 0)")
     _common(p, workers=False)
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("export", help="samples or Episodes -> LeRobot v3.0 or ViNT/GNM training layouts",
+                       description="lerobot: LeRobot v3.0 (meta/info.json, stats.json, tasks.parquet, episodes/, data/ "
+                       "Parquet chunks; observations as image features holding the source JPEG bytes; true timestamps), "
+                       "one LeRobot episode per source Episode. vint: visualnav-transformer's layout (one folder per "
+                       "trajectory: 0.jpg, 1.jpg, ... and traj_data.pkl with position [N, 2] and yaw [N]; split lists). "
+                       "From Episodes: every frame with its pose; from samples: one frame per sample (ViNT: poses "
+                       "chained through each sample's history). Streams; same input, same bytes.")
+    p.add_argument("input", help="a build-samples output, or Episode folders (a folder holding them)")
+    p.add_argument("--format", required=True, choices=["lerobot", "vint"], help="the layout to write")
+    p.add_argument("--out", required=True, help="folder to write")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. lerobot.task='go to the goal', frame_check=header, splits.seed=3")
+    _output_options(p, "rebuild over an output made with another config or input")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("preview", help="draw samples (observations + robot-frame plot) or Episodes (top-down) into a PNG",
                        description="A contact sheet of samples: the six observations and a top-down view of the "

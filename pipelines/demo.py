@@ -9,7 +9,8 @@ video through extract_frames and reconstruct_sfm: metric Episodes), `out_dir/sim
 city, through `plan_trajectories`: standard and recovery trajectories, validated, `plan.png`; then
 `render_views`: rendered sim Episodes, `sim/episodes/_views.png`; and `label_traversability`: auto
 traversability polygons as `cog_traversability` shards, validated), `out_dir/samples/` (shards + manifest
-from every family), validated, `out_dir/preview.png`; then a short training run and its evaluation.
+from every family, `stats.json`, the `README.md` card), validated, `out_dir/preview.png`, `out_dir/report.html`;
+then a short training run and its evaluation; last, every dataset of the tree validated by its kind.
 """
 
 from __future__ import annotations
@@ -32,18 +33,21 @@ from socnav_data.sim.views import WalkTiming
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
 from socnav_data.validate import validate
+from socnav_data.validate_tree import validate_tree
 from socnav_data.video.synthetic import StreetSpec, write_street_video
 
 from . import (
     build_samples,
     convert_logs,
     evaluate,
+    export,
     extract_frames,
     label_traversability,
     plan_trajectories,
     reconstruct_sfm,
     render_views,
 )
+from . import report as report_stage
 from . import train as train_stage
 from ._stage import StageResult
 
@@ -213,6 +217,13 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
     if not report.ok:
         raise ValidationFailed(out_dir / "samples", report.problems)
     preview = contact_sheet(pick_rows(out_dir / "samples", 6, seed=cfg.seed), out_dir / "preview.png")
+    # The page to look at before training (stats.json and README.md came with the samples).
+    page = report_stage.run(out_dir / "samples", out_dir / "report.html", seed=cfg.seed,
+                            episodes=[out_dir / "video" / "episodes"] if video_eps else (), progress=False)
+    # Other people's trainers on our data: the samples as LeRobot v3.0, the Episodes of every family as ViNT.
+    exported = [export.run("lerobot", out_dir / "samples", out_dir / "exports" / "lerobot", overwrite=overwrite,
+                           progress=False),
+                export.run("vint", out_dir / "episodes", out_dir / "exports" / "vint", overwrite=overwrite, progress=False)]
     if cfg.render is not None:
         labels = label_traversability.run(cfg.labels, [out_dir / "sim" / "episodes"], out_dir / "sim" / "traversability",
                                           overwrite=overwrite, workers=workers, progress=progress)
@@ -229,6 +240,9 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         m = scored.manifest["stats"]["metrics"]
         learnt = (f"; train: steps={trained.counts['steps']} -> eval on {split}: MAOE all={m['maoe_all']:.1f} deg "
                   f"(constant velocity {m['cv_all']:.1f}, straight to goal {m['sg_all']:.1f}; {out_dir / 'eval' / 'table.md'})")
+    tree = validate_tree(out_dir, workers=workers, progress=False)  # every dataset of the demo, by its kind
+    if bad := [(folder, rep) for folder, _, rep in tree if not rep.ok]:
+        raise ValidationFailed(bad[0][0], [p for _, rep in bad for p in rep.problems])
     secs = time.perf_counter() - t0
     c = built.counts
     tags = " ".join(f"{k}={v}" for k, v in c.get("by_tag", {}).items())
@@ -238,9 +252,10 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         f"demo: episodes={built.manifest['stats']['episodes']}{logs} samples={c['total']} "
         + " ".join(f"{k}={v}" for k, v in c["by_split"].items())
         + f" files={report.files} valid=yes [{tags}]; sim: standard={planned.counts['by_tag']['standard']} "
-        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{_sim_line(views, labels)}{learnt} in {secs:.1f}s "
-        f"-> {out_dir / 'samples'} "
-        f"(pictures: {preview}, {out_dir / 'sim' / 'trajectories' / 'city' / 'plan.png'})"
+        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{_sim_line(views, labels)}{learnt}; exports: "
+        + " ".join(f"{e.manifest['config']['format']} frames={e.counts['total']}" for e in exported)
+        + f"; tree: datasets={len(tree)} valid=yes; in {secs:.1f}s -> {out_dir / 'samples'} (stats.json, README.md; "
+        f"report: {page.out_dir / 'report.html'}; pictures: {preview}, {out_dir / 'sim' / 'trajectories' / 'city' / 'plan.png'})"
     )
     return StageResult(STAGE, out_dir, built.skipped, c, summary, built.manifest)
 

@@ -33,7 +33,7 @@ from socnav_data.exports import lerobot as lerobot_export
 from socnav_data.exports import vint as vint_export
 from socnav_data.exports.lerobot import LeRobotOptions
 from socnav_data.exports.vint import VintOptions
-from socnav_data.manifest import config_dict, inputs_digest, read_manifest, write_manifest
+from socnav_data.manifest import config_dict, inputs_digest, samples_manifest, write_manifest
 from socnav_data.splits import SPLITS, SplitSpec, assign_splits
 
 from ._stage import StageResult, commit_output, config_hash, existing_output, guarded_output, partial_dir
@@ -120,7 +120,7 @@ def _run(cfg: Config, input: Path, out_dir: Path, overwrite: bool, progress: boo
     files: list[str] | None = None
     src: dict[str, Any] | None = None
     if kind == "samples":
-        src = read_manifest(input)
+        src = samples_manifest(input)
         files = sample_files(input, src)
         listed = {f["path"]: f["sha256"] for f in src["files"]}
         inputs_list = [{"id": rel, "sha256": listed[rel]} for rel in files]

@@ -13,8 +13,8 @@ import yaml
 
 from pipelines import build_samples
 from socnav_data.card import CARD_NAME, dataset_card, hub_licence, size_category, source_licences, write_card
-from socnav_data.manifest import read_manifest
 from socnav_data.errors import NotASamplesDatasetError
+from socnav_data.manifest import read_manifest
 from socnav_data.schemas import arrow_schema
 
 

@@ -27,7 +27,7 @@ from PIL import Image
 
 from pipelines import build_samples, export
 from socnav_data.episode import Camera, EpisodeMeta, PoseTrack, ScaleRecord, read_episode, write_episode
-from socnav_data.errors import ConfigError, NoSamplesError, SocnavError
+from socnav_data.errors import ConfigError, NoSamplesError, NotASamplesDatasetError, SocnavError
 from socnav_data.exports import folder_digest
 from socnav_data.exports.lerobot import CODEBASE_VERSION, split_ranges
 from socnav_data.exports.vint import traj_data_bytes
@@ -379,6 +379,10 @@ def test_traj_data_pickle_is_deterministic():
     assert a == traj_data_bytes(pos.copy(order="F"), yaw[::-1][::-1], ns)
     data = pickle.loads(a)
     assert list(data) == ["position", "yaw", "stamp_ns"] and data["position"].dtype == np.float64
+    np.testing.assert_array_equal(data["position"], pos)
+    assert data["yaw"].flags.writeable  # their loader may change what it reads
+    # NumPy 2's own array pickles name numpy._core, which NumPy <= 1.25 (ViNT's Python 3.8) cannot import
+    assert b"_core" not in a and b"multiarray" not in a
 
 
 # -- the stage -----------------------------------------------------------------------------------------
@@ -461,9 +465,9 @@ def test_lerobot_keeps_one_episode_across_a_pose_hole(tmp_path, odd_episodes):
 
 def test_input_that_is_neither_samples_nor_episodes(tmp_path, exports):
     (tmp_path / "empty").mkdir()
-    with pytest.raises(SocnavError, match="neither a samples dataset .* nor a folder of Episodes.*build-samples"):
+    with pytest.raises(NotASamplesDatasetError, match="neither a samples dataset .* nor a folder of Episodes.*build-samples"):
         export.run("vint", tmp_path / "empty", tmp_path / "out", progress=False)
-    with pytest.raises(SocnavError, match="says vint.traj_data"):  # an export is no input for another one
+    with pytest.raises(NotASamplesDatasetError, match="stage export .kind vint.traj_data"):  # no export of an export
         export.run("lerobot", exports["vint", "samples"], tmp_path / "out", progress=False)
     with pytest.raises(SocnavError, match="does not exist"):
         export.run("lerobot", tmp_path / "nowhere", tmp_path / "out", progress=False)

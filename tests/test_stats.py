@@ -346,6 +346,6 @@ def test_wrong_kind_folder_is_refused(dataset, tmp_path, episodes_dir):
     manifest = json.loads((dataset / MANIFEST_NAME).read_text())
     manifest["kind"] = "sample.traversability.v1"
     (other / MANIFEST_NAME).write_text(json.dumps(manifest))
-    with pytest.raises(SocnavError, match=r"\[kind\]: written by stage build_samples \(kind sample.traversability.v1\), not a build_samples dataset"):
+    with pytest.raises(SocnavError, match=r"\[kind\]: written by stage build_samples \(kind sample.traversability.v1\)"):
         dataset_stats.run(other, progress=False)
     assert not (other / STATS_NAME).exists()

@@ -24,10 +24,9 @@ from typing import Any, Literal
 import numpy as np
 
 from ..episode import Episode, find_episodes
-from ..errors import FrameError, ShardError, SocnavError
+from ..errors import FrameError, NotASamplesDatasetError, ShardError
 from ..io.shards import iter_row_groups, row_jpegs, table_columns
-from ..manifest import MANIFEST_NAME, read_manifest
-from ..schemas import POINT_GOAL_KINDS
+from ..manifest import MANIFEST_NAME, samples_manifest
 from ..splits import SPLITS
 
 FORMATS = ("lerobot", "vint")
@@ -67,25 +66,23 @@ class ExportResult:
 def detect_input(path: Path) -> InputKind:
     """Whether `path` is a samples dataset or Episodes (an Episode folder or a folder of them).
 
-    Raises `SocnavError` naming the path when it is neither (or a dataset of another sample kind).
+    Raises `NotASamplesDatasetError` naming the path, what it holds instead and what to point at when it
+    is neither.
     """
     path = Path(path)
+    hint = ("point socnav export at the --out of socnav build-samples, or at Episode folders "
+            "(the --out of convert-logs, reconstruct or render)")
     if not path.is_dir():
-        raise SocnavError(path, None, "does not exist or is not a folder",
-                          "point socnav export at a samples dataset (socnav build-samples --out) or at Episodes")
-    kind = None
-    if (path / MANIFEST_NAME).is_file():
-        manifest = read_manifest(path)
-        if manifest.get("kind") in POINT_GOAL_KINDS:
-            return "samples"
-        kind = manifest.get("kind") or manifest["stage"]
+        raise NotASamplesDatasetError(path, None, "does not exist or is not a folder", hint)
+    try:
+        samples_manifest(path)
+        return "samples"
+    except NotASamplesDatasetError as exc:
+        why = exc.reason
     if find_episodes([path]):
         return "episodes"
-    held = f" (its {MANIFEST_NAME} says {kind})" if kind else ""
-    raise SocnavError(path, None, f"is neither a samples dataset ({MANIFEST_NAME} of kind {' or '.join(POINT_GOAL_KINDS)}) "
-                      f"nor a folder of Episodes (no episode.json under it){held}",
-                      "point socnav export at the --out of socnav build-samples, or at Episode folders "
-                      "(the --out of convert-logs, reconstruct or render)")
+    raise NotASamplesDatasetError(path, None, f"is neither a samples dataset ({why}) nor a folder of Episodes "
+                                  "(no episode.json under it)", hint)
 
 
 # -- Episodes -----------------------------------------------------------------------------------------
