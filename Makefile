@@ -37,8 +37,12 @@ RUN ?= data/runs/tiny
 TRAIN_PRESET ?= tiny
 TRAIN_ARGS ?=
 EVAL_OUT ?= $(RUN)/eval
+REPORT ?= $(DATA)/report.html
+EXPORT_FORMAT ?= lerobot
+EXPORT_OUT ?= data/exports/$(EXPORT_FORMAT)
+BROWSER_APT := chromium fonts-dejavu-core
 
-.PHONY: help setup demo test test-slow logs sim video samples validate train evaluate bench lint clean
+.PHONY: help setup setup-browser setup-interop demo test test-slow logs sim video samples validate stats report export train evaluate bench lint clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -57,6 +61,13 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q -e '.[dev]'
 	@touch $(STAMP)
+
+setup-browser:  ## Debian's Chromium, for the report's browser test (a slow test; skipped without it)
+	@command -v chromium >/dev/null 2>&1 || { echo "installing $(BROWSER_APT)"; \
+	  $(SUDO) apt-get update -qq && $(SUDO) DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(BROWSER_APT); }
+
+setup-interop: setup  ## DuckDB, Polars and Hugging Face datasets, for the slow tests that read our shards with them
+	$(BIN)/pip install -q -e '.[dev,interop]'
 
 demo: setup  ## synthetic Episodes + SCAND-like bags (convert_logs) -> validated shards; a city map (plan) in data/demo
 	$(BIN)/socnav demo --out $(DEMO_OUT) --workers $(WORKERS)
@@ -89,8 +100,17 @@ video: setup  ## stages extract_frames + reconstruct_sfm: VIDEOS (files or folde
 samples: setup  ## stage build_samples: EPISODES -> SAMPLES shards
 	$(BIN)/socnav build-samples $(EPISODES) --out $(SAMPLES) --workers $(WORKERS)
 
-validate: setup  ## stage validate_shards on DATA (default: the demo's shards)
+validate: setup  ## validate DATA: one dataset, or a folder of them, each by its kind (default: the demo's shards)
 	$(BIN)/socnav validate $(DATA) --workers $(WORKERS)
+
+stats: setup  ## stats.json of DATA (build-samples writes it too): mergeable feature, tag, category, image statistics
+	$(BIN)/socnav stats $(DATA)
+
+report: setup  ## the HTML report of DATA -> REPORT (self-contained; open it in a browser)
+	$(BIN)/socnav report $(DATA) --out $(REPORT)
+
+export: setup  ## DATA (samples or Episodes) -> EXPORT_OUT as EXPORT_FORMAT (lerobot | vint)
+	$(BIN)/socnav export $(DATA) --format $(EXPORT_FORMAT) --out $(EXPORT_OUT)
 
 train: setup  ## stage train: TRAIN_DATA shards -> RUN (TRAIN_PRESET tiny|small|regression|pretrain|finetune, TRAIN_ARGS e.g. --steps 2000 --device cuda)
 	$(BIN)/socnav train $(TRAIN_DATA) --out $(RUN) --preset $(TRAIN_PRESET) $(TRAIN_ARGS)
