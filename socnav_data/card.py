@@ -273,7 +273,8 @@ loader = DataLoader(ds, batch_size=None, num_workers=2)
 batch = next(iter(loader))  # batch["obs"]: uint8 [32, 6, 3, {h}, {w}]; positions in metres; masks
 ```
 
-With pyarrow (one split; `partitioning=None`: the folder names are families, not Hive partitions):
+With pyarrow (one split; `partitioning=None`: the folder names are families, not Hive partitions). Pass the
+shard files, not the folder: `pyarrow.dataset.dataset(root)` would also try to read `README.md` and `stats.json`.
 
 ```python
 from pathlib import Path
@@ -300,8 +301,28 @@ FROM read_parquet('{name}/**/*.parquet', hive_partitioning = false)
 GROUP BY ALL ORDER BY ALL;
 ```
 
+With Ray Data (its default `iter_torch_batches` refuses nested and nullable fixed-size lists such as
+`history_xy_m` and `map_xy_m`: collate the Arrow batch into dense tensors, NaN where null):
+
+```python
+import ray
+import torch
+from ray.data.collate_fn import ArrowBatchCollateFn
+from socnav_data.io.shards import column_numpy
+
+class Dense(ArrowBatchCollateFn):
+    def __call__(self, batch):
+        return {{c: torch.tensor(column_numpy(batch.column(c))) for c in batch.column_names}}
+
+root = "{name}"
+ds = ray.data.read_parquet(root, file_extensions=["parquet"], partitioning=None)
+cols = ["history_xy_m", "history_mask", "future_xy_m", "future_mask", "goal_xy_m"]
+batch = next(iter(ds.select_columns(cols).iter_torch_batches(batch_size=32, collate_fn=Dense())))
+# batch["history_xy_m"]: float64 [32, 6, 2], metres
+```
+
 With Hugging Face `datasets` (locally, or from the Hub once this folder is uploaded: the `configs` above
-give a `default` config and one per family):
+give a `default` config and one per family; `load_dataset(root)` reads them from this card):
 
 ```python
 from datasets import load_dataset

@@ -205,7 +205,7 @@ def test_hf_datasets_loads_the_train_split(hf, roots, ours, layout):
         assert all(f[f"obs_jpeg_{k}"] == datasets.Value("binary") for k in range(6))
 
 
-def test_hf_image_decodes_v1_slots_and_a_masked_slot_is_none(hf, roots, ours):
+def test_hf_image_decodes_v1_slots_and_a_masked_slot_is_none(hf, roots):
     datasets, _ = hf
     train = _hf_train(hf, roots["v1"])
     images = train.cast_column("obs_jpeg_5", datasets.Image()).cast_column("obs_jpeg_0", datasets.Image())
