@@ -33,11 +33,11 @@ def _validate(path: Path) -> subprocess.CompletedProcess:
 def test_every_dataset_of_the_demo_tree_is_found_and_passes(demo_tree):
     kinds = {d.relative_to(demo_tree).as_posix(): validate_dataset(d, progress=False)[0] for d in find_datasets(demo_tree)}
     assert kinds == {"real_episodes": "episode.v1", "samples": "sample.point_goal.v2", "sim/trajectories": "trajectory.v1",
-                     "eval": "evaluation.v1"}
+                     "eval": "evaluation.v1", "exports/lerobot": "lerobot.v3.0", "exports/vint": "vint.traj_data"}
     res = _validate(demo_tree)
     assert res.returncode == 0, res.stdout + res.stderr
     lines = res.stdout.strip().splitlines()
-    assert lines[-1].startswith("validate: ok datasets=4 failed=0 problems=0")
+    assert lines[-1].startswith("validate: ok datasets=6 failed=0 problems=0")
     assert any(line.startswith("validate: ok real_episodes [episode.v1] files=2") for line in lines)
 
 
@@ -47,13 +47,17 @@ def test_a_broken_episode_or_frame_folder_fails_its_own_dataset_only(demo_tree, 
     ep = next(p for p in sorted((tree / "real_episodes").iterdir()) if (p / "episode.json").is_file())
     (ep / "frames" / "000003.jpg").write_bytes(b"not a jpeg")  # same folder, changed bytes and size
     (tree / "real_episodes" / "notes.txt").write_text("mine")
+    pkl = sorted((tree / "exports" / "vint").glob("*/traj_data.pkl"))[0]
+    pkl.write_bytes(pkl.read_bytes()[:-8])  # an export truncated
     res = _validate(tree)
     assert res.returncode == 4
     out = res.stdout
     assert "validate: FAILED real_episodes [episode.v1]" in out and "validate: ok samples [sample.point_goal.v2]" in out
     assert f"{ep.name}/frames/000003.jpg" in out  # the frame itself, named
     assert "notes.txt: on disk but not in the manifest" in out
-    assert out.strip().splitlines()[-1].startswith("validate: FAILED datasets=4 failed=1")
+    assert "validate: FAILED exports/vint [vint.traj_data]" in out and f"{pkl.parent.name}: " in out  # its folder, named
+    assert "validate: ok exports/lerobot [lerobot.v3.0]" in out
+    assert out.strip().splitlines()[-1].startswith("validate: FAILED datasets=6 failed=2")
 
 
 def test_a_frames_dataset_checks_its_video_json_and_kept_frames(tmp_path):
