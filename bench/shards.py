@@ -251,17 +251,6 @@ def main() -> int:
         for op in ("write", "read"):
             checks.append((f"{op}: socnav / pyarrow", ours[op] / pa_[op], 0.8))
             checks.append((f"{op}: socnav / webdataset", ours[op] / wds_[op], 2.0))
-        limit = max(decode_limit(rows, args.workers) for _ in range(args.repeats))
-        delivery = max(delivery_limit(rows, args.workers) for _ in range(args.repeats))
-        batched = max(loader_rate(tmp / "socnav-0", args.workers, True) for _ in range(args.repeats))
-        collated = max(loader_rate(tmp / "socnav-0", args.workers, False) for _ in range(args.repeats))
-        print(f"decode alone ({args.workers} processes) {limit:.0f} samples/s; DataLoader ({args.workers} workers, "
-              f"decoding): batched in workers {batched:.0f}, per-sample + default collate {collated:.0f} samples/s")
-        checks.append(("loader (batched) / decode", batched / limit, 0.8))
-        checks.append(("loader (collate) / decode", collated / limit, 0.0))
-        print(f"decode into fresh shared-memory batches ({args.workers} processes) {delivery:.0f} samples/s "
-              f"(the loader's delivery limit: decode plus handing pixels to another process)")
-        checks.append(("loader (batched) / delivery", batched / delivery, 0.8))
         layouts = {}
         for label, schema in LAYOUTS.items():
             out = tmp / f"layout-{schema}"
@@ -276,6 +265,18 @@ def main() -> int:
         print(f"v2 stores {v1['bytes'] / v2['bytes']:.2f}x fewer bytes per sample than v1")
         checks.append(("loader v2 / v1 (batched)", v2["loader"] / v1["loader"], 0.95))
         checks.append(("bytes v1 / v2", v1["bytes"] / v2["bytes"], 3.0))
+        limit = max(decode_limit(rows, args.workers) for _ in range(args.repeats))
+        delivery = max(delivery_limit(rows, args.workers) for _ in range(args.repeats))
+        default = tmp / f"layout-{LAYOUTS['v2 frames-once']}"  # what build-samples writes
+        batched = layouts["v2 frames-once"]["loader"]
+        collated = max(loader_rate(default, args.workers, False) for _ in range(args.repeats))
+        print(f"decode alone ({args.workers} processes) {limit:.0f} samples/s; DataLoader ({args.workers} workers, "
+              f"decoding, v2 shards): batched in workers {batched:.0f}, per-sample + default collate {collated:.0f} samples/s")
+        checks.append(("loader (batched) / decode", batched / limit, 0.8))
+        checks.append(("loader (collate) / decode", collated / limit, 0.0))
+        print(f"decode into fresh shared-memory batches ({args.workers} processes) {delivery:.0f} samples/s "
+              f"(the loader's delivery limit: decode plus handing pixels to another process)")
+        checks.append(("loader (batched) / delivery", batched / delivery, 0.8))
         ok = True
         for label, ratio, target in checks:
             met = ratio >= target

@@ -190,3 +190,36 @@ def test_a_damaged_pooled_frame_is_reported_once(ds):
     _rewrite(ds, edit)
     bad = [m for m in _messages(ds) if "does not decode" in m]
     assert len(bad) == 1, bad  # one frame, used by up to six samples: one problem
+
+
+@pytest.mark.parametrize("image_size", [None, (48, 64)])
+@pytest.mark.parametrize("cache_mb", [0.0, 0.05, 256.0])
+def test_the_decoded_frame_cache_changes_no_pixel(layouts, image_size, cache_mb):
+    """Each pooled frame decoded once (and resized once) gives the pixels of decoding every slot, with
+    the cache off, with a budget too small for a row group's frames, and with room for all."""
+    root = layouts["frames_once"]
+
+    def pixels(mb):
+        ds = ShardDataset(root, shuffle=True, seed=4, batch_size=8, batched=True, image_size=image_size, frame_cache_mb=mb)
+        return {b["key"][i]: b["obs"][i].clone().numpy() for b in ds for i in range(len(b["key"]))}
+
+    want, got = pixels(0.0), pixels(cache_mb)
+    assert want.keys() == got.keys()
+    assert all(np.array_equal(want[k], got[k]) for k in want)
+
+
+def test_the_frame_cache_gives_its_bytes_back():
+    from socnav_data.training.dataset import _Budget, _FramePool
+
+    budget = _Budget(10_000)
+    pool = _FramePool(budget)
+    frame = np.ones((20, 30, 3), np.uint8)
+    pool.keep(0, frame)
+    pool.keep(1, frame)
+    assert budget.used == 2 * frame.nbytes
+    pool.keep(2, np.ones((60, 60, 3), np.uint8))  # over the budget: not kept
+    assert budget.used == 2 * frame.nbytes
+    out = np.zeros_like(frame)
+    assert pool.copy_to(1, out) and out.all() and not pool.copy_to(2, out)
+    del pool
+    assert budget.used == 0

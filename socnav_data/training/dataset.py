@@ -15,6 +15,8 @@ from __future__ import annotations
 import copy
 import ctypes
 import json
+import os
+import weakref
 from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
@@ -86,6 +88,9 @@ class ShardDataset(IterableDataset):
             with area interpolation when shrinking and linear when enlarging (`io.images.
             resize_rgb_into`). Frames already at that size are decoded straight into the output, as
             without it. Needs `decode`.
+        frame_cache_mb: decoded frames a reader process keeps, in MiB, for frame-once (v2) shards:
+            each frame of a row group is then decoded once, not once per sample that shows it (about
+            six); 0 turns it off. A row group's frames are freed when its last sample is handed out.
 
     Reads both sample layouts (v1's six JPEG columns, v2's frame pool per row group).
 
@@ -116,6 +121,7 @@ class ShardDataset(IterableDataset):
         drop_last: bool = False,
         batched: bool = False,
         image_size: tuple[int, int] | None = None,
+        frame_cache_mb: float = 256.0,
     ) -> None:
         super().__init__()
         self.root = Path(root)
@@ -124,6 +130,8 @@ class ShardDataset(IterableDataset):
             families = (families,)
         _check_selection(self.root, split, families, {f["family"] for f in manifest["files"]})
         self.image_size = _check_image_size(image_size, decode)
+        self.frame_cache_mb = frame_cache_mb
+        self._budget: _Budget | None = None
         files = [f for f in manifest["files"] if f["split"] == split and (families is None or f["family"] in families)]
         self.units: list[tuple[str, int, int]] = []  # (file, row group, rows)
         for f in sorted(files, key=lambda f: f["path"]):
@@ -352,7 +360,7 @@ class ShardDataset(IterableDataset):
         src = int(cols["image_height"][r]), int(cols["image_width"][r])
         h, w = self.image_size or src
         obs = np.empty((len(jpegs), h, w, 3), dtype=np.uint8)
-        crop, scale = self._fill(obs, jpegs, out["key"], src, {})
+        crop, scale = self._fill(obs, cols, r, out["key"], src, {})
         out["obs"] = torch.from_numpy(obs).permute(0, 3, 1, 2)
         out["obs_crop"] = torch.tensor(crop, dtype=torch.float32)
         out["obs_scale"] = torch.tensor(scale, dtype=torch.float32)
@@ -380,46 +388,100 @@ class ShardDataset(IterableDataset):
         crops, scales = np.empty((n, 4), dtype=np.float32), np.empty((n, 2), dtype=np.float32)
         scratch: dict[tuple[int, int], np.ndarray] = {}
         for i, (cols, r) in enumerate(refs):
-            crops[i], scales[i] = self._fill(view[i], row_jpegs(cols, r), out["key"][i], srcs[i], scratch)
+            crops[i], scales[i] = self._fill(view[i], cols, r, out["key"][i], srcs[i], scratch)
         out["obs"] = obs.permute(0, 1, 4, 2, 3)
         out["obs_crop"], out["obs_scale"] = torch.from_numpy(crops), torch.from_numpy(scales)
         return out
 
-    @staticmethod
-    def _fill(obs: np.ndarray, jpegs: list[bytes | None], key: str, src: tuple[int, int],
+    def _fill(self, obs: np.ndarray, cols: dict[str, Any], r: int, key: str, src: tuple[int, int],
               scratch: dict[tuple[int, int], np.ndarray]) -> tuple[tuple[float, ...], tuple[float, float]]:
-        """Decode one sample's frames of source size `src` (height, width) into obs [6, H, W, 3].
+        """Decode row `r`'s frames of source size `src` (height, width) into obs [6, H, W, 3].
 
         At that size straight in; else each through a decode buffer (`scratch`, one per source size,
-        reused) and a crop and resize into its slot.
+        reused) and a crop and resize into its slot. Frame-once rows (v2) keep each decoded frame of
+        their row group (`_FramePool`, within `frame_cache_mb`): a sample's five earlier frames are
+        then copies of what neighbouring samples already decoded.
 
         Returns:
             (x0, y0, crop_w, crop_h), (sx, sy): the crop in source pixels and the scale applied.
         """
         (h, w), (oh, ow) = src, obs.shape[1:3]
-        if (h, w) == (oh, ow):
-            ShardDataset._decode_into(obs, jpegs, key)
-            return (0.0, 0.0, float(w), float(h)), (1.0, 1.0)
-        x0, y0, cw, ch, _, _ = resize_geometry(w, h, ow, oh)
-        buf = scratch.get(src)
-        if buf is None:
-            buf = scratch[src] = np.empty((h, w, 3), dtype=np.uint8)
-        for k, data in enumerate(jpegs):
-            if data:
-                decode_rgb(data, out=buf, where=f"{key} obs_jpeg_{k}")
-                resize_rgb_into(buf, obs[k])
-            else:
+        pool = self._pool_of(cols)
+        index = cols["obs_frame"][r] if pool is not None else None
+        same = (h, w) == (oh, ow)
+        if same:
+            crop, scale = (0.0, 0.0, float(w), float(h)), (1.0, 1.0)
+        else:
+            x0, y0, cw, ch, _, _ = resize_geometry(w, h, ow, oh)
+            crop, scale = (float(x0), float(y0), float(cw), float(ch)), (ow / cw, oh / ch)
+        for k, data in enumerate(row_jpegs(cols, r)):
+            if not data:
                 obs[k] = 0
-        return (float(x0), float(y0), float(cw), float(ch)), (ow / cw, oh / ch)
-
-    @staticmethod
-    def _decode_into(obs: np.ndarray, jpegs: list[bytes | None], key: str) -> None:
-        """Decode the present slots of one sample into obs [6, H, W, 3]; masked (None) slots become 0."""
-        for k, data in enumerate(jpegs):
-            if data:
+                continue
+            i = int(index[k]) if index is not None else -1
+            if i >= 0 and pool.copy_to(i, obs[k]):
+                continue
+            if same:
                 decode_rgb(data, out=obs[k], where=f"{key} obs_jpeg_{k}")
             else:
-                obs[k] = 0
+                buf = scratch.get(src)
+                if buf is None:
+                    buf = scratch[src] = np.empty((h, w, 3), dtype=np.uint8)
+                decode_rgb(data, out=buf, where=f"{key} obs_jpeg_{k}")
+                resize_rgb_into(buf, obs[k])
+            if i >= 0:
+                pool.keep(i, obs[k])
+        return crop, scale
+
+    def _pool_of(self, cols: dict[str, Any]) -> _FramePool | None:
+        """The decoded-frame pool of a frame-once row group (made on first use), None for v1 rows or
+        with the cache off."""
+        if "obs_frame" not in cols or self.frame_cache_mb <= 0:
+            return None
+        pool = cols.get("_decoded")
+        if pool is None:
+            if self._budget is None or self._budget.pid != os.getpid():  # each DataLoader worker has its own
+                self._budget = _Budget(int(self.frame_cache_mb * 2**20))
+            pool = cols["_decoded"] = _FramePool(self._budget)
+        return pool
+
+
+class _Budget:
+    """Bytes of decoded frames a process may keep (shared by its row groups' pools)."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit, self.used, self.pid = limit, 0, os.getpid()
+
+
+class _FramePool:
+    """Decoded frames of one frame-once row group, by pool index (at the size they were yielded).
+
+    Frames are kept while the process's budget allows; the pool gives its bytes back when its row
+    group's columns are dropped (every sample of it handed out), so memory stays bounded."""
+
+    def __init__(self, budget: _Budget) -> None:
+        self._frames: dict[int, np.ndarray] = {}
+        self._budget = budget
+        self._bytes = [0]
+        weakref.finalize(self, _give_back, budget, self._bytes)
+
+    def copy_to(self, i: int, out: np.ndarray) -> bool:
+        frame = self._frames.get(i)
+        if frame is None or frame.shape != out.shape:
+            return False
+        out[...] = frame
+        return True
+
+    def keep(self, i: int, frame: np.ndarray) -> None:
+        if i in self._frames or self._budget.used + frame.nbytes > self._budget.limit:
+            return
+        self._frames[i] = frame.copy()
+        self._bytes[0] += frame.nbytes
+        self._budget.used += frame.nbytes
+
+
+def _give_back(budget: _Budget, held: list[int]) -> None:
+    budget.used -= held[0]
 
 
 def _check_selection(root: Path, split: str, families: tuple[str, ...] | None, present: set[str]) -> None:
