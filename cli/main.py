@@ -16,11 +16,11 @@ from typing import Any
 
 from socnav_data import __version__
 from socnav_data.config import apply_overrides as overrides
+from socnav_data.engine import ENGINES, TRANSIENT_CODES, use_engine
 from socnav_data.errors import ConfigError, SocnavError, ValidationFailed
 from socnav_data.logs.presets import PRESET_NAMES
 
 log = logging.getLogger("socnav")
-TRANSIENT_CODES = ("worker_died",)  # may pass on a retry; unexpected_error is a bug, not bad luck
 
 
 def apply_overrides(cfg: Any, pairs: list[str]) -> Any:
@@ -357,7 +357,12 @@ def _positive_int(text: str) -> int:
 
 def _common(p: argparse.ArgumentParser, workers: bool = True) -> None:
     if workers:
-        p.add_argument("--workers", type=int, default=1, help="processes for per-item work (default 1)")
+        p.add_argument("--workers", type=int, default=1, help="processes for per-item work (default 1); with "
+                       "--engine ray and no address, the CPUs of the embedded cluster")
+        p.add_argument("--engine", choices=ENGINES, help="where per-item work runs: local (default; a process pool "
+                       "of --workers) or ray (one Ray task per item; default from SOCNAV_ENGINE)")
+        p.add_argument("--ray-address", metavar="HOST:PORT", help="join this Ray cluster (`ray start --head` prints "
+                       "it; default RAY_ADDRESS); without one, --engine ray starts an embedded cluster")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.add_argument("-v", "--verbose", action="store_true", help="log the resolved config and each skip")
 
@@ -687,6 +692,8 @@ def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(relaxed="--show-config" in argv).parse_args(argv)
+    if hasattr(args, "engine"):  # a stage with per-item work: this command's engine (None: the environment's)
+        use_engine(args.engine or ("ray" if args.ray_address else None), args.ray_address)
     logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:

@@ -567,7 +567,8 @@ def _run(cfg: Config, inputs: list[Path], out_dir: Path, depth_dir: Path | None,
              if (units / f.name / "_unit.json").is_file()}
     skipped = []
     failed = []
-    for res in run_items(_unit, todo, workers=workers, desc="videos", progress=progress):
+    # SfM runs COLMAP's own threads: a Ray task asks for 2 CPUs.
+    for res in run_items(_unit, todo, workers=workers, desc="videos", progress=progress, cpus=2.0):
         if res.ok:
             infos[res.item_id] = res.value
         else:

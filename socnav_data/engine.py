@@ -1,9 +1,10 @@
-"""Map per-item work over items in-process or over a local process pool, one failure never stopping
-the others.
+"""Map per-item work over items in-process, over a local process pool or on a Ray cluster, one
+failure never stopping the others.
 
 The interface is one function, `run_items(fn, items, ...)`: `fn(item) -> value` must be a picklable
-top-level function with no engine import. A Ray backend slots in behind `engine="ray"` later without
-touching stage code.
+top-level function with no engine import. The engine is chosen per call (`engine=`) or for the process
+(`use_engine`, which the CLI's `--engine` / `--ray-address` call; else `SOCNAV_ENGINE` and `RAY_ADDRESS`),
+so stage code never names one. `engine="ray"` runs each item as a Ray task (`socnav_data.ray_engine`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import gc
 import logging
 import multiprocessing as mp
+import os
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
@@ -28,6 +30,29 @@ from .errors import ConfigError, SocnavError
 T = TypeVar("T")
 R = TypeVar("R")
 log = logging.getLogger(__name__)
+ENGINES = ("local", "ray")
+TRANSIENT_CODES = ("worker_died",)  # may pass on a retry (Ray reruns them; the CLI suggests a rerun)
+_chosen: dict[str, str | None] = {}
+
+
+def use_engine(engine: str | None = None, address: str | None = None) -> None:
+    """Pick the engine (and Ray address) for every later `run_items` of this process; None: from the
+    environment (`SOCNAV_ENGINE`, `RAY_ADDRESS`), else local."""
+    if engine is not None and engine not in ENGINES:
+        raise ConfigError(None, "engine", f"unknown engine '{engine}'", f"use one of {', '.join(ENGINES)}")
+    _chosen.clear()
+    if engine is not None:
+        _chosen["engine"] = engine
+    if address:
+        _chosen["address"] = address
+
+
+def current_engine() -> tuple[str, str | None]:
+    """(engine, Ray address or None) in force: `use_engine`'s, else the environment's, else local."""
+    engine = _chosen.get("engine") or os.environ.get("SOCNAV_ENGINE") or "local"
+    if engine not in ENGINES:
+        raise ConfigError(None, "SOCNAV_ENGINE", f"unknown engine '{engine}'", f"use one of {', '.join(ENGINES)}")
+    return engine, _chosen.get("address") or os.environ.get("RAY_ADDRESS") or None
 # Codes of failures outside the typed errors: bugs (or the machine), logged with their traceback.
 BUG_CODES = ("unexpected_error", "transport_error")
 
@@ -69,23 +94,35 @@ def run_items(
     items: Sequence[tuple[str, T]],
     *,
     workers: int = 1,
-    engine: str = "local",
+    engine: str | None = None,
     desc: str = "items",
     progress: bool = True,
+    cpus: float = 1.0,
+    memory_mb: float | None = None,
 ) -> Iterator[ItemResult[R]]:
     """Apply `fn` to each (item_id, item); yield results in the order of `items`.
 
     Args:
         fn: per-item function; exceptions are caught and returned as failed results.
         items: (item_id, item) pairs; ids name the item in the manifest's skip list.
-        workers: 1 runs in-process; more uses a spawn-started process pool of that size.
-        engine: "local" (only one so far; "ray" is reserved for the cluster backend).
+        workers: local: 1 runs in-process, more a spawn-started process pool of that size; Ray: the CPUs
+            of an embedded cluster (a joined cluster has its own).
+        engine: "local" or "ray"; None: `current_engine()`.
         desc, progress: progress bar label and switch (bars go to stderr, off when not a TTY).
+        cpus, memory_mb: what one item needs (Ray schedules by them; the local pool ignores them).
     """
-    if engine != "local":
-        raise ConfigError(None, "engine", f"unknown engine '{engine}'", "use --engine local")
+    engine, address = (engine, current_engine()[1]) if engine is not None else current_engine()
+    if engine not in ENGINES:
+        raise ConfigError(None, "engine", f"unknown engine '{engine}'", f"use one of {', '.join(ENGINES)}")
     bar = tqdm(total=len(items), desc=desc, unit="item", disable=None if progress else True, leave=False)
     try:
+        if engine == "ray" and items:
+            from .ray_engine import run_on_ray
+
+            for res in run_on_ray(fn, items, workers=workers, address=address, cpus=cpus, memory_mb=memory_mb,
+                                  transient=TRANSIENT_CODES, bar=bar):
+                yield _logged(res)
+            return
         if workers <= 1 or len(items) <= 1:
             for item_id, item in items:
                 res = _call(fn, item_id, item)

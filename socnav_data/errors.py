@@ -130,6 +130,12 @@ class NoSamplesError(SocnavError):
     code = "no_samples"
 
 
+class EngineError(SocnavError):
+    """The execution engine cannot run: Ray not installed, the cluster unreachable."""
+
+    code = "engine_error"
+
+
 class NotASamplesDatasetError(SocnavError):
     """The folder is not a point-goal samples dataset (no build_samples manifest of that kind)."""
 
