@@ -42,7 +42,7 @@ EXPORT_FORMAT ?= lerobot
 EXPORT_OUT ?= data/exports/$(EXPORT_FORMAT)
 BROWSER_APT := chromium fonts-dejavu-core
 
-.PHONY: help setup setup-browser setup-interop demo test test-slow logs sim video samples validate stats report export train evaluate bench lint clean
+.PHONY: help setup setup-browser setup-ray setup-interop demo test test-slow logs sim video samples validate stats report export train evaluate bench lint clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -65,6 +65,9 @@ $(STAMP): pyproject.toml
 setup-browser:  ## Debian's Chromium, for the report's browser test (a slow test; skipped without it)
 	@command -v chromium >/dev/null 2>&1 || { echo "installing $(BROWSER_APT)"; \
 	  $(SUDO) apt-get update -qq && $(SUDO) DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(BROWSER_APT); }
+
+setup-ray: setup  ## Ray, for --engine ray (a cluster, or an embedded one) and its tests
+	$(BIN)/pip install -q -e '.[dev,ray]'
 
 setup-interop: setup  ## DuckDB, Polars and Hugging Face datasets, for the slow tests that read our shards with them
 	$(BIN)/pip install -q -e '.[dev,interop]'

@@ -105,7 +105,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if _show_config(args, cfg):
         return 0
     res = plan_trajectories.run(cfg, Path(args.map), Path(args.road_network) if args.road_network else None, Path(args.out),
-                                overwrite=args.overwrite, verify=args.verify)
+                                overwrite=args.overwrite, verify=args.verify, workers=args.workers, progress=not args.quiet)
     print(res.summary)
     return 0
 
@@ -521,7 +521,7 @@ def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. trajectories=500, recovery.lateral_offset_max_m=1.5, seed=3")
     _output_options(p, "rebuild over an output made with another config")
-    _common(p, workers=False)
+    _common(p)
     p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("render", help="planned trajectories + a scene -> rendered egocentric frames -> sim Episodes",

@@ -202,7 +202,8 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         video_eps = _video(cfg.street, out_dir / "video", overwrite, workers, progress)
         episodes.append(out_dir / "video" / "episodes")
     city_yaml, city_net = write_semantic_city(out_dir / "sim" / "maps", "city", cfg.city)
-    planned = plan_trajectories.run(cfg.plan, city_yaml, city_net, out_dir / "sim" / "trajectories", overwrite=overwrite)
+    planned = plan_trajectories.run(cfg.plan, city_yaml, city_net, out_dir / "sim" / "trajectories", overwrite=overwrite,
+                                    workers=workers, progress=progress)
     plan_report = validate(out_dir / "sim" / "trajectories", progress=False)
     if not plan_report.ok:
         raise ValidationFailed(out_dir / "sim" / "trajectories", plan_report.problems)

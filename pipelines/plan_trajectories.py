@@ -24,7 +24,8 @@ import networkx as nx
 import numpy as np
 
 from socnav_data.config import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt, Seed
-from socnav_data.errors import ConfigError, MapError
+from socnav_data.engine import run_items
+from socnav_data.errors import ConfigError, MapError, SocnavError
 from socnav_data.io.shards import write_rows_streaming
 from socnav_data.manifest import config_dict, inputs_digest, sha256_file, write_manifest
 from socnav_data.sim.grid_astar import GridPlanner
@@ -149,6 +150,55 @@ def _row(cfg: Config, m: OccupancyMap, key: str, kind: str, parent: str, t: Traj
     }
 
 
+@dataclass
+class _Planner:
+    """What planning on one map needs, built once per process: the map, the network (None: grid A*),
+    and the grid planner and its cells, or the network's edge table."""
+
+    m: OccupancyMap
+    g: nx.Graph | None
+    grid: GridPlanner | None = None
+    cells: np.ndarray | None = None
+    table: EdgeTable | None = None
+
+    @classmethod
+    def of(cls, cfg: Config, m: OccupancyMap, g: nx.Graph | None) -> _Planner:
+        if g is not None:
+            return cls(m, g, table=EdgeTable.of(g))
+        # Paths keep the clearance the network would: plan on the cells that have it.
+        usable = m.traversable & (m.clearance_m >= cfg.network_min_clearance_m)
+        grid = GridPlanner(usable, m.clearance_m / m.resolution_m, cfg.grid_clearance_weight,
+                           cfg.grid_clearance_ref_m / m.resolution_m)
+        return cls(m, None, grid, np.argwhere(usable))
+
+    def plan(self, cfg: Config, i: int, counts: Counter[str]) -> tuple[Trajectory | None, list[tuple[int, Trajectory]]]:
+        """Trajectory i: its standard (None when none could be drawn) and its recoveries (k, tau)."""
+        rng = np.random.default_rng([cfg.seed, i])
+        if self.grid is None:
+            std = sample_standard(self.g, cfg.standard, rng, counts, self.table)
+        else:
+            std = sample_standard_grid(self.m, self.grid, cfg.standard, self.cells, rng, counts)
+        if std is None:
+            return None, []
+        recs = []
+        for k in range(cfg.recoveries):
+            rec = make_recovery(std, self.m, cfg.recovery, np.random.default_rng([cfg.seed, i, k + 1]), counts)
+            if rec is not None:
+                recs.append((k, rec))
+        return std, recs
+
+
+def _emit(std: Trajectory | None, recs: list[tuple[int, Trajectory]], made: int, counts: Counter[str]
+          ) -> Iterator[tuple[str, int, int, Trajectory]]:
+    if std is None:
+        return
+    counts["standard"] += 1
+    yield "standard", made, -1, std
+    for k, rec in recs:
+        counts["recovery"] += 1
+        yield "recovery", made, k, rec
+
+
 def iter_plan(cfg: Config, m: OccupancyMap, g: nx.Graph | None,
               counts: Counter[str]) -> Iterator[tuple[str, int, int, Trajectory]]:
     """("standard", i, -1, tau*) then ("recovery", i, k, tau_rec) for each of its recoveries, streamed.
@@ -156,31 +206,48 @@ def iter_plan(cfg: Config, m: OccupancyMap, g: nx.Graph | None,
     Up to N standard trajectories (fewer if the network cannot give them; i counts the ones made).
     With `g` None the standard trajectories are planned by grid A* on the map itself.
     """
-    grid = cells = None
-    if g is None:
-        # Paths keep the clearance the network would: plan on the cells that have it.
-        usable = m.traversable & (m.clearance_m >= cfg.network_min_clearance_m)
-        grid = GridPlanner(usable, m.clearance_m / m.resolution_m, cfg.grid_clearance_weight,
-                           cfg.grid_clearance_ref_m / m.resolution_m)
-        cells = np.argwhere(usable)
-    table = EdgeTable.of(g) if g is not None else None
+    planner = _Planner.of(cfg, m, g)
     made = 0
     for i in range(cfg.trajectories):
-        rng = np.random.default_rng([cfg.seed, i])
-        if grid is None:
-            std = sample_standard(g, cfg.standard, rng, counts, table)
-        else:
-            std = sample_standard_grid(m, grid, cfg.standard, cells, rng, counts)
-        if std is None:
-            continue
-        counts["standard"] += 1
-        yield "standard", made, -1, std
-        for k in range(cfg.recoveries):
-            rec = make_recovery(std, m, cfg.recovery, np.random.default_rng([cfg.seed, i, k + 1]), counts)
-            if rec is not None:
-                counts["recovery"] += 1
-                yield "recovery", made, k, rec
-        made += 1
+        std, recs = planner.plan(cfg, i, counts)
+        yield from _emit(std, recs, made, counts)
+        made += std is not None
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """One item of per-item planning: trajectories [start, stop) of one map (inputs by path)."""
+
+    cfg: Config
+    map_path: str
+    network_path: str | None
+    digest: str
+    start: int
+    stop: int
+
+
+TRAJECTORIES_PER_ITEM = 8  # one item of parallel planning (the output does not depend on it)
+_PLANNERS: dict[tuple[str, str], _Planner] = {}  # per process: the planner of the map being planned
+
+
+def _planner_for(chunk: _Chunk) -> _Planner:
+    """The chunk's map and network, loaded once per worker process (the driver's own is preset)."""
+    key = (chunk.digest, config_hash(chunk.cfg))
+    if key not in _PLANNERS:
+        cfg = chunk.cfg
+        m = load_map(Path(chunk.map_path), movingai_resolution_m=cfg.movingai_resolution_m, limits=cfg.map_limits)
+        network = Path(chunk.network_path) if chunk.network_path else None
+        g = None if network is None and cfg.without_network == "grid" else _network(cfg, m, network, Counter())[0]
+        _PLANNERS.clear()
+        _PLANNERS[key] = _Planner.of(cfg, m, g)
+    return _PLANNERS[key]
+
+
+def _plan_chunk(chunk: _Chunk) -> dict[str, Any]:
+    """Worker: trajectories start..stop-1 -> [(i, standard or None, recoveries)] and the draw counts."""
+    planner, counts = _planner_for(chunk), Counter()
+    planned = [(i, *planner.plan(chunk.cfg, i, counts)) for i in range(chunk.start, chunk.stop)]
+    return {"planned": planned, "counts": dict(counts)}
 
 
 def plan_map(cfg: Config, m: OccupancyMap, g: nx.Graph | None,
@@ -197,16 +264,18 @@ def plan_map(cfg: Config, m: OccupancyMap, g: nx.Graph | None,
 
 
 def run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, *, overwrite: bool = False,
-        verify: bool = False) -> StageResult:
+        verify: bool = False, workers: int = 1, progress: bool = False) -> StageResult:
     """Plan trajectories on one map (see module docstring); returns counts and rejection reasons.
-    `out_dir` is locked for the run; `verify` makes the up-to-date check compare sha256 too."""
+    `out_dir` is locked for the run; `verify` makes the up-to-date check compare sha256 too; `workers`
+    plan `trajectories_per_item` trajectories per item in parallel (local pool or Ray: same bytes)."""
     map_path, out_dir = Path(map_path), Path(out_dir)
     network_path = Path(network_path) if network_path else None
     with guarded_output(out_dir, [map_path, *([network_path] if network_path else [])]):
-        return _run(cfg, map_path, network_path, out_dir, overwrite, verify)
+        return _run(cfg, map_path, network_path, out_dir, overwrite, verify, workers, progress)
 
 
-def _run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, overwrite: bool, verify: bool) -> StageResult:
+def _run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, overwrite: bool, verify: bool,
+         workers: int, progress: bool) -> StageResult:
     m = load_map(map_path, movingai_resolution_m=cfg.movingai_resolution_m, limits=cfg.map_limits)
     inputs = [{"id": f["name"], "sha256": f["sha256"]} for f in m.source["files"]]
     if network_path is not None:
@@ -232,8 +301,25 @@ def _run(cfg: Config, map_path: Path, network_path: Path | None, out_dir: Path, 
     thin = max(1, int(m.resolution_m / cfg.standard.step_m / 2))
     drawn: dict[str, list[np.ndarray]] = {"standard": [], "recovery": []}
 
+    _PLANNERS.clear()
+    _PLANNERS[(digest, chash)] = _Planner.of(cfg, m, g)  # an in-process run plans on what is loaded already
+    size = TRAJECTORIES_PER_ITEM
+    chunks = [(f"{m.map_id}/{a:06d}", _Chunk(cfg, str(map_path), str(network_path) if network_path else None, digest,
+                                            a, min(a + size, cfg.trajectories)))
+              for a in range(0, cfg.trajectories, size)]
+
+    def planned():
+        made = 0
+        for res in run_items(_plan_chunk, chunks, workers=workers, desc="trajectories", progress=progress):
+            if not res.ok:  # planning is deterministic code on a checked map: a failure is not the input's
+                raise res.error or SocnavError(map_path, None, res.message, "rerun with -v; please report it")
+            counts.update(res.value["counts"])
+            for _, std, recs in res.value["planned"]:
+                yield from _emit(std, recs, made, counts)
+                made += std is not None
+
     def rows():
-        for kind, i, k, t in iter_plan(cfg, m, g, counts):
+        for kind, i, k, t in planned():
             every = max(thin, -(-len(t.xy_m) // PICTURE_MAX_POINTS))
             drawn[kind].append(np.vstack([t.xy_m[::every], t.xy_m[-1:]]))
             if kind == "standard":

@@ -418,15 +418,15 @@ def _run(cfg: Config, plan_dir: Path, scene_path: Path, out_dir: Path, overwrite
     shutil.rmtree(staging / "_units")
     palette = np.array([c.rgb for c in classes.CLASSES], dtype=np.uint8)
     views_sheet([staging / f["path"] for f in files], staging / PICTURE, palette)
-    manifest = _manifest(cfg, chash, inputs, digest, files, infos, skipped, time.perf_counter() - t0)
+    manifest = _manifest(cfg, chash, inputs, digest, files, infos, skipped)
     write_manifest(staging, manifest)
     commit_output(staging, out_dir)
-    summary = _summary(manifest)
+    summary = _summary(manifest, seconds=time.perf_counter() - t0)
     log.info(summary)
     return StageResult(STAGE, out_dir, False, manifest["counts"], summary, manifest, len(chosen) - len(todo))
 
 
-def _manifest(cfg, chash, inputs, digest, files, infos, skipped, secs) -> dict[str, Any]:
+def _manifest(cfg, chash, inputs, digest, files, infos, skipped) -> dict[str, Any]:
     kinds = Counter(i["kind"] for i in infos.values())
     dropped: Counter[str] = Counter()
     tags: Counter[str] = Counter()
@@ -445,19 +445,20 @@ def _manifest(cfg, chash, inputs, digest, files, infos, skipped, secs) -> dict[s
                   "path_m": round(sum(i["path_m"] for i in infos.values()), 3),
                   "people": sum(i["people"] for i in infos.values()), "frames_dropped": dict(sorted(dropped.items())),
                   "frames_tagged": dict(sorted(tags.items())), "depth": cfg.depth,
-                  "camera": asdict(cfg.camera), "seconds": round(secs, 2)},
+                  "camera": asdict(cfg.camera)},
     }
 
 
-def _summary(manifest: dict[str, Any], skipped: bool = False) -> str:
+def _summary(manifest: dict[str, Any], skipped: bool = False, seconds: float = 0.0) -> str:
+    """One line; the wall time is the run's, never the manifest's (same inputs, same manifest bytes)."""
     st, c = manifest["stats"], manifest["counts"]
     head = "render_views (up to date)" if skipped else "render_views"
     kinds = " ".join(f"{k}={v}" for k, v in c.get("by_tag", {}).items())
     drop = " ".join(f"{k}={v}" for k, v in st["frames_dropped"].items()) or "none"
-    fps = st["frames"] / st["seconds"] if st.get("seconds") else 0.0
+    fps = st["frames"] / seconds if seconds else 0.0
     return (f"{head}: episodes={c['total']} ({kinds}) frames={st['frames']} path={st['path_m']:.0f}m people={st['people']} "
             f"tagged frames: {' '.join(f'{k}={v}' for k, v in st['frames_tagged'].items())} dropped: {drop} "
-            f"skipped={len(manifest['skipped'])}" + ("" if skipped else f" in {st['seconds']:.1f}s ({fps:.1f} frames/s; "
+            f"skipped={len(manifest['skipped'])}" + ("" if skipped else f" in {seconds:.1f}s ({fps:.1f} frames/s; "
                                                       f"picture: {PICTURE})"))
 
 
