@@ -17,7 +17,6 @@ image-size columns of each shard.
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -25,8 +24,8 @@ from typing import Any
 import pyarrow as pa
 import yaml
 
-from .errors import SocnavError
 from .io.shards import read_columns
+from .manifest import write_text_atomic
 from .schemas import POINT_GOAL_V1, arrow_schema, load_schema
 
 CARD_NAME = "README.md"
@@ -368,17 +367,5 @@ def write_card(dataset_dir: Path, manifest: dict[str, Any] | None = None, name: 
         from .manifest import samples_manifest
 
         manifest = samples_manifest(dataset_dir)
-    text = dataset_card(dataset_dir, manifest, name)
-    path = dataset_dir / CARD_NAME
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise SocnavError(path, None, f"cannot write the dataset card: {exc.strerror or exc}") from exc
-    return path
+    return write_text_atomic(dataset_dir / CARD_NAME, dataset_card(dataset_dir, manifest, name), "the dataset card")
 

@@ -78,12 +78,27 @@ def inputs_digest(inputs: list[dict[str, str]]) -> str:
 
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON to a temporary name, fsync, then rename into place."""
+    write_text_atomic(path, json.dumps(obj, indent=1, sort_keys=True) + "\n")
+
+
+def write_text_atomic(path: Path, text: str, what: str | None = None) -> Path:
+    """Write UTF-8 text to a temporary name, fsync, then rename into place (a reader never sees half).
+
+    With `what` ("the report", ...), a failure is a `SocnavError` naming the file; else the OSError."""
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as fh:
-        fh.write(json.dumps(obj, indent=1, sort_keys=True) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if what is None:
+            raise
+        raise SocnavError(path, None, f"cannot write {what}: {exc.strerror or exc}") from exc
+    return path
 
 
 def write_manifest(folder: Path, manifest: dict[str, Any]) -> Path:

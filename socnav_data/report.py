@@ -23,7 +23,6 @@ import base64
 import html
 import json
 import math
-import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ from .categories import CATEGORIES, categories_of
 from .errors import SocnavError
 from .io.images import encode_jpeg, encode_png, resize_rgb
 from .io.shards import iter_row_groups, open_shard, read_row_group, row_jpegs, table_columns
-from .manifest import samples_manifest
+from .manifest import samples_manifest, write_text_atomic
 from .plots import _tile, _top_down
 
 # CityWalker's benchmark (the paper's Table 1): share of test samples per scenario category.
@@ -862,14 +861,4 @@ def write_report(dataset_dir: Path, out_path: Path, **kwargs: Any) -> Path:
     out_path = Path(out_path)
     text = build_report(dataset_dir, **kwargs)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, out_path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise SocnavError(out_path, None, f"cannot write the report: {exc.strerror or exc}") from exc
-    return out_path
+    return write_text_atomic(out_path, text, "the report")

@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from tqdm import tqdm
 
-from ..episode import Episode, find_episodes
-from ..errors import FrameError, NotASamplesDatasetError, ShardError
+from ..episode import Episode, find_episodes, read_episode
+from ..errors import EpisodeError, FrameError, NotASamplesDatasetError, ShardError
 from ..io.shards import iter_row_groups, row_jpegs, table_columns
 from ..manifest import MANIFEST_NAME, samples_manifest
 from ..splits import SPLITS
@@ -61,6 +62,22 @@ class ExportResult:
 
     def skip(self, item: str, code: str, reason: str) -> None:
         self.skipped.append({"item": item, "code": code, "reason": reason})
+
+
+def readable_episodes(entries: list[dict[str, Any]], res: ExportResult, progress: bool
+                      ) -> Iterator[tuple[dict[str, Any], Episode]]:
+    """(entry, Episode) of each entry that reads and has frames; the others are counted skips in `res`
+    (the Episode's own error code, or `episode_without_frames`)."""
+    for e in tqdm(entries, desc="episodes", unit="episode", disable=None if progress else True, leave=False):
+        try:
+            ep = read_episode(Path(e["dir"]))
+        except EpisodeError as exc:
+            res.skip(e["id"], exc.code, exc.reason)
+            continue
+        if ep.frame_stamp_ns.shape[0] == 0:
+            res.skip(ep.meta.id, "episode_without_frames", "no frames (odometry only): nothing to observe")
+            continue
+        yield e, ep
 
 
 def detect_input(path: Path) -> InputKind:

@@ -57,12 +57,19 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from ..config import PositiveInt
-from ..episode import read_episode
-from ..errors import EpisodeError
 from ..geometry import NS_PER_S, Pose2D, to_robot_frame
 from ..io.jpeg import decode_rgb
 from ..manifest import sha256_file
-from . import ExportResult, SampleRow, episode_frames, frame_poses, iter_samples, median_interval_ns, scan_samples
+from . import (
+    ExportResult,
+    SampleRow,
+    episode_frames,
+    frame_poses,
+    iter_samples,
+    median_interval_ns,
+    readable_episodes,
+    scan_samples,
+)
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -570,16 +577,8 @@ def export_episodes(entries: list[dict[str, Any]], out: Path, opts: LeRobotOptio
     splits: list[str] = []
     families: set[str] = set()
     try:
-        for e in tqdm(entries, desc="episodes", unit="episode", disable=None if progress else True, leave=False):
-            try:
-                ep = read_episode(Path(e["dir"]))
-            except EpisodeError as exc:
-                res.skip(e["id"], exc.code, exc.reason)
-                continue
+        for e, ep in readable_episodes(entries, res, progress):
             m = ep.meta
-            if ep.frame_stamp_ns.shape[0] == 0:
-                res.skip(m.id, "episode_without_frames", "no frames (odometry only): nothing to observe")
-                continue
             cam = (m.camera.width, m.camera.height)
             if size is not None and cam != size:
                 res.skip(m.id, "image_size_mismatch", f"frames are {cam[0]}x{cam[1]}, the dataset's {size[0]}x{size[1]} "

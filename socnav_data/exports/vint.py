@@ -47,11 +47,9 @@ from annotated_types import Gt
 from tqdm import tqdm
 
 from ..config import PositiveInt
-from ..episode import read_episode
-from ..errors import EpisodeError
 from ..geometry import wrap_angle
 from ..splits import SPLITS
-from . import ExportResult, Frame, SampleRow, episode_frames, folder_digest, iter_samples, median_interval_ns
+from . import ExportResult, Frame, SampleRow, episode_frames, folder_digest, iter_samples, median_interval_ns, readable_episodes
 
 SPLITS_DIR = "_splits"
 DATA_CONFIG = "_data_config.yaml"
@@ -208,16 +206,8 @@ def export_episodes(entries: list[dict[str, Any]], out: Path, opts: VintOptions,
     totals = [0.0, 0.0]
     traj_files: list[dict[str, Any]] = []
     breaks = 0
-    for e in tqdm(entries, desc="episodes", unit="episode", disable=None if progress else True, leave=False):
-        try:
-            ep = read_episode(Path(e["dir"]))
-        except EpisodeError as exc:
-            res.skip(e["id"], exc.code, exc.reason)
-            continue
+    for e, ep in readable_episodes(entries, res, progress):
         m = ep.meta
-        if ep.frame_stamp_ns.shape[0] == 0:
-            res.skip(m.id, "episode_without_frames", "no frames (odometry only): nothing to observe")
-            continue
         limit = _gap_limit(median_interval_ns(ep.frame_stamp_ns), opts)
         trajs = _Trajectories(out, m.id, e["split"], opts, res, names, totals)
         dropped: Counter[str] = Counter()
