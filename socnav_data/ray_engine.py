@@ -26,9 +26,19 @@ import socket
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 from .errors import EngineError
+
+TOKEN_FILE = Path.home() / ".ray" / "auth_token"
+# Clusters of Ray >= 2.59 (`ray start`, and embedded ones) authenticate with the token in ~/.ray/auth_token
+# (or RAY_AUTH_TOKEN), but a driver sends it only in token mode, which Ray reads when it is imported: set
+# it first where there is a token (and only before Ray's first import: a mode set later would reach the
+# cluster processes this driver starts but not the driver). A cluster without authentication ignores it.
+if ("RAY_AUTH_MODE" not in os.environ and "ray" not in sys.modules
+        and (os.environ.get("RAY_AUTH_TOKEN") or TOKEN_FILE.is_file())):
+    os.environ["RAY_AUTH_MODE"] = "token"
 
 try:
     import ray
@@ -99,7 +109,9 @@ def connect(address: str | None, workers: int) -> dict[str, float]:
         except (ConnectionError, RuntimeError, ValueError) as exc:
             where = f"the Ray cluster at {address}" if address else "an embedded Ray cluster"
             raise EngineError(None, "ray_address", f"cannot connect to {where}: {exc}",
-                              "check `ray status`; or use --engine local") from exc
+                              "check `ray status` on the head; a cluster with token authentication needs its token "
+                              "here (RAY_AUTH_TOKEN, or ~/.ray/auth_token: `ray get-auth-token` on the head); or use "
+                              "--engine local") from exc
     return dict(ray.cluster_resources())
 
 
