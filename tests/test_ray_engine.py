@@ -216,21 +216,61 @@ def test_a_ray_start_cluster_on_this_machine(episodes, tmp_path, engine_reset):
         subprocess.run([ray_bin, "stop", "--force"], capture_output=True, env=env)
 
 
-@pytest.mark.slow
-def test_every_stage_of_the_demo_on_ray_gives_the_local_bytes(tmp_path, engine_reset):
-    """convert-logs, extract-frames, reconstruct (2-CPU tasks), plan, render, build-samples, traversability,
-    validate, stats, report and exports: the whole demo tree, byte for byte (cards aside)."""
-    from dataclasses import replace
+DEMO_CFG = """
+from dataclasses import replace
+from pipelines import demo
+cfg = replace(demo.PRESETS["default"], recordings=2, episodes_per_recording=1, bags=1, train=None,
+              render=replace(demo.DEMO_RENDER, max_trajectories=2))
+"""
 
-    from pipelines import demo
 
-    cfg = replace(demo.PRESETS["default"], recordings=2, episodes_per_recording=1, bags=1, train=None,
-                  render=replace(demo.DEMO_RENDER, max_trajectories=2))
-    demo.run(cfg, tmp_path / "local", workers=2, progress=False)
-    use_engine("ray")
-    demo.run(cfg, tmp_path / "ray", workers=2, progress=False)
-    local, on_ray = _tree(tmp_path / "local"), _tree(tmp_path / "ray")
-    assert sorted(local) == sorted(on_ray)
-    differ = [k for k in local if local[k] != on_ray[k]]
+@pytest.fixture(scope="module")
+def local_demo(tmp_path_factory) -> Path:
+    """The reduced demo (every stage with per-item work, video and sim included), run locally."""
+    scope: dict = {}
+    exec(DEMO_CFG, scope)
+    out = tmp_path_factory.mktemp("demo_local") / "demo"
+    scope["demo"].run(scope["cfg"], out, workers=2, progress=False)
+    return out
+
+
+def _same_tree(a: Path, b: Path) -> None:
+    left, right = _tree(a), _tree(b)
+    assert sorted(left) == sorted(right)
+    differ = [k for k in left if left[k] != right[k]]
     assert differ == [], differ[:10]
-    assert any(k.startswith("video/episodes/") for k in local) and any(k.startswith("sim/episodes/") for k in local)
+    assert any(k.startswith("video/episodes/") for k in left) and any(k.startswith("sim/episodes/") for k in left)
+
+
+@pytest.mark.slow
+def test_every_stage_of_the_demo_on_ray_gives_the_local_bytes(local_demo, tmp_path, engine_reset):
+    """convert-logs, extract-frames, reconstruct (2-CPU tasks), plan, render, build-samples, traversability,
+    validate, stats, report and exports on an embedded cluster: the whole demo tree, byte for byte (cards aside)."""
+    scope: dict = {}
+    exec(DEMO_CFG, scope)
+    use_engine("ray")
+    scope["demo"].run(scope["cfg"], tmp_path / "demo", workers=2, progress=False)
+    _same_tree(local_demo, tmp_path / "demo")
+
+
+@pytest.mark.slow
+def test_every_stage_of_the_demo_on_a_ray_start_cluster(local_demo, tmp_path):
+    """The same on a `ray start --head` cluster of this machine, the driver joining it by address."""
+    port = _free_port()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    ray_bin = str(Path(sys.executable).parent / "ray")
+    start = subprocess.run([ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+                            "--disable-usage-stats"], capture_output=True, text=True, env=env)
+    assert start.returncode == 0, start.stdout + start.stderr
+    try:
+        script = DEMO_CFG + f"""
+from pathlib import Path
+from socnav_data.engine import use_engine
+use_engine("ray", "127.0.0.1:{port}")
+demo.run(cfg, Path({str(tmp_path / "demo")!r}), workers=2, progress=False)
+"""
+        res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, env=env)
+        assert res.returncode == 0, res.stderr[-3000:]
+    finally:
+        subprocess.run([ray_bin, "stop", "--force"], capture_output=True, env=env)
+    _same_tree(local_demo, tmp_path / "demo")
