@@ -52,7 +52,9 @@ IMAGE_MODES = ("decode", "header", "none")
 MAX_REACH_M = 1.0e5  # no waypoint, history position or goal lies 100 km from its robot
 POINT_GOAL = "sample.point_goal.v1"
 TRAVERSABILITY = "sample.traversability.v1"
-ROW_SCHEMAS = (*POINT_GOAL_KINDS, TRAVERSABILITY)
+COT = "sample.cot.v1"
+VQA = "sample.vqa.v1"
+ROW_SCHEMAS = (*POINT_GOAL_KINDS, TRAVERSABILITY, COT, VQA)
 
 
 @dataclass(frozen=True)

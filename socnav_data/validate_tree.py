@@ -25,7 +25,7 @@ from .outputs import file_problems
 from .schemas import POINT_GOAL_KINDS, check_record
 from .validate import Problem, Report, validate
 
-SHARD_KINDS = (*POINT_GOAL_KINDS, "sample.traversability.v1", "trajectory.v1")
+SHARD_KINDS = (*POINT_GOAL_KINDS, "sample.traversability.v1", "sample.cot.v1", "sample.vqa.v1", "trajectory.v1")
 STAGE_FILES = {"_trajectories.png", "_views.png", "_polygons.png", "_unit.json"}  # pictures stages write beside entries
 
 
