@@ -198,6 +198,19 @@ def cmd_traversability(args: argparse.Namespace) -> int:
     return _finish(res)
 
 
+def cmd_import_vqa(args: argparse.Namespace) -> int:
+    from pipelines import import_vqa
+
+    named = [f"{k}={v}" for k, v in (("dataset", args.dataset), ("license", args.license),
+                                      ("source_dataset", args.source), ("format", args.format)) if v is not None]
+    cfg = apply_overrides(_preset(import_vqa.PRESETS, args.preset), named + args.set)
+    if _show_config(args, cfg):
+        return 0
+    res = import_vqa.run(cfg, Path(args.file), Path(args.images), Path(args.out), overwrite=args.overwrite,
+                         workers=args.workers, progress=not args.quiet, verify=args.verify)
+    return _finish(res)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from pipelines import train
 
@@ -386,6 +399,7 @@ EXAMPLES = {
     "plan": "socnav plan map.yaml --road-network roads.geojson --out data/plan",
     "render": "socnav render data/plan --scene map.yaml --out data/sim_episodes --depth",
     "traversability": "socnav traversability data/sim_episodes --out data/traversability",
+    "import-vqa": "socnav import-vqa llava_v1_5_mix665k.json --images data/llava --out data/vqa --preset llava_mix",
     "grid-check": "socnav grid-check Berlin_0_256.map Berlin_0_256.map.scen --every 10",
     "train": "socnav train data/samples --out runs/tiny --preset tiny --steps 200",
     "evaluate": "socnav evaluate runs/tiny data/samples --out runs/tiny/eval",
@@ -557,6 +571,30 @@ def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
     _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_traversability)
+
+    p = sub.add_parser("import-vqa", help="LLaVA conversation JSON or question/answer JSONL + images -> cog_vqa shards",
+                       description="D_cog's general VQA: each entry with one readable image becomes a row (the image as "
+                       "JPEG: JPEGs copied, other formats re-encoded; the turns, roles user/assistant/system, <image> "
+                       "removed). Deduplicated by (image sha256, first question): the first in file order is kept. "
+                       "Split by image, seeded (one image never in two splits). Text-only, multi-image, malformed and "
+                       "duplicate entries and missing or unreadable images are counted skips, each named file:line "
+                       "(JSONL) or file[index] (JSON). Writes cog_vqa/{split}-*.parquet shards and _manifest.json.")
+    p.add_argument("file", help="LLaVA .json (a list of {id, image, conversations}) or .jsonl/.ndjson (one {image, "
+                   "question, answer[, id]} or LLaVA entry a line)")
+    p.add_argument("--images", required=True, help="the folder the entries' image paths are relative to")
+    p.add_argument("--out", required=True, help="dataset folder to write")
+    p.add_argument("--dataset", help="the import's name, [a-z0-9_]+ (default: the file's stem, lower-cased)")
+    p.add_argument("--license", help="the source's licence, written into every row (default unknown)")
+    p.add_argument("--source", help="every row's source dataset, [a-z0-9_]+ (default: the dataset; --preset llava_mix: "
+                   "each image path's first folder, e.g. coco, gqa, vg)")
+    p.add_argument("--format", choices=["auto", "llava", "jsonl"], help="default auto: .jsonl/.ndjson are JSONL, "
+                   "anything else a LLaVA JSON list")
+    p.add_argument("--preset", default="default", help="default, llava_mix (source from each image's folder), small")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. jpeg_quality=90, splits.train=0.9, splits.val=0.05, splits.test=0.05")
+    _output_options(p, "rebuild over an output made with another config or inputs")
+    _common(p)
+    p.set_defaults(func=cmd_import_vqa)
 
     p = sub.add_parser("grid-check", help="grid A* on every scenario of a MovingAI .scen against its optimal length",
                        description="Last line: scenarios=N mismatches=M queries_per_s=Q. A mismatch is a relative error "

@@ -19,7 +19,10 @@ semantic and plausibility checks above; traversability rows (`sample.traversabil
 `cog_traversability`) get theirs: one label a polygon, every label known, every polygon usable
 (`io.polygons.polygon_problems`: 3 to the schema's `x-max-vertices` distinct vertices, simple,
 non-zero area, inside the row's image), each problem naming the polygon's index, and the key under
-its `source_id`. Image columns are decoded at the row's size for both.
+its `source_id`; VQA rows (`sample.vqa.v1`, family `cog_vqa`) get theirs (`cog.vqa.row_problems`): one
+text a role, roles in conversation order, the key under its dataset, `recording_id` the image's
+sha256, and a row not re-encoded holding the source bytes. Image columns are decoded at the row's size
+for all of them.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from .cog.vqa import row_problems as vqa_row_problems
 from .config import check_config
 from .engine import run_items
 from .errors import ConfigError, SocnavError
@@ -408,6 +412,8 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
         extra = _semantic_problems(table, keys) + _plausibility_problems(table, task.limits)
     elif task.schema_name == TRAVERSABILITY:
         extra = _traversability_problems(table, keys)
+    elif task.schema_name == VQA:
+        extra = vqa_row_problems(table, keys)
     else:
         extra = []
     for row, fld, msg in extra:
