@@ -211,6 +211,22 @@ def cmd_import_vqa(args: argparse.Namespace) -> int:
     return _finish(res)
 
 
+def cmd_cot(args: argparse.Namespace) -> int:
+    from pipelines import cot
+    from socnav_data.io.openai_client import ClientOptions
+
+    pairs = [*args.set, f"model={args.model}"] + ([f"limit={args.limit}"] if args.limit is not None else [])
+    cfg = apply_overrides(_preset(cot.PRESETS, args.preset), pairs)
+    if _show_config(args, cfg):
+        return 0
+    opts = ClientOptions(concurrency=args.concurrency, timeout_s=args.timeout, retries=args.retries,
+                         api_key_env=args.api_key_env)
+    res = cot.run(cfg, Path(args.samples), Path(args.out), endpoint=args.endpoint,
+                  cache_dir=Path(args.cache) if args.cache else None, client=opts, overwrite=args.overwrite,
+                  progress=not args.quiet, verify=args.verify)
+    return _finish(res)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from pipelines import train
 
@@ -399,6 +415,7 @@ EXAMPLES = {
     "plan": "socnav plan map.yaml --road-network roads.geojson --out data/plan",
     "render": "socnav render data/plan --scene map.yaml --out data/sim_episodes --depth",
     "traversability": "socnav traversability data/sim_episodes --out data/traversability",
+    "cot": "socnav cot data/samples --endpoint http://127.0.0.1:8000/v1 --model Qwen/Qwen2.5-VL-72B-Instruct --out data/cot",
     "import-vqa": "socnav import-vqa llava_v1_5_mix665k.json --images data/llava --out data/vqa --preset llava_mix",
     "grid-check": "socnav grid-check Berlin_0_256.map Berlin_0_256.map.scen --every 10",
     "train": "socnav train data/samples --out runs/tiny --preset tiny --steps 200",
@@ -571,6 +588,33 @@ def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
     _output_options(p, "rebuild over an output made with another config")
     _common(p)
     p.set_defaults(func=cmd_traversability)
+
+    p = sub.add_parser("cot", help="point-goal samples + an OpenAI-compatible VLM endpoint -> navigation chain-of-thought "
+                       "(cog_cot shards)",
+                       description="Each sample's four past positions, current position and goal (the paper's prompt "
+                       "template, its frame: +Y forward, +X right) and its observations o_{t-4}..o_t go to a "
+                       "chat-completions endpoint (vLLM, SGLang, TGI, llama.cpp's server, Ollama); the answer "
+                       "is parsed strictly ([CoT]...[\\CoT][Decision]...[\\Decision], one of the seven actions) and "
+                       "compared with the action the sample's true future implies. Writes cog_cot/{split}-*.parquet, "
+                       "rejects.jsonl and _manifest.json (agreement rate, rejects by reason); answers are cached in "
+                       "--cache, so a rerun after a kill or an endpoint failure resumes without asking twice.")
+    p.add_argument("samples", help="a build-samples output folder")
+    p.add_argument("--endpoint", required=True, metavar="URL", help="the API base, e.g. http://127.0.0.1:8000/v1")
+    p.add_argument("--model", required=True, metavar="NAME", help="the model the endpoint serves (GET URL/models lists them)")
+    p.add_argument("--out", required=True, help="dataset folder to write")
+    p.add_argument("--limit", type=int, metavar="N", help="send at most N samples (the first, in dataset order)")
+    p.add_argument("--cache", metavar="DIR", help="answer cache (default: <out>.cache beside --out)")
+    p.add_argument("--concurrency", type=int, default=4, help="requests in flight (default 4)")
+    p.add_argument("--timeout", type=float, default=120.0, metavar="S", help="seconds without an answer (default 120)")
+    p.add_argument("--retries", type=int, default=4, help="re-sends on 429/5xx/timeouts, backing off (default 4)")
+    p.add_argument("--api-key-env", default="OPENAI_API_KEY", metavar="VAR",
+                   help="environment variable holding the API key (default OPENAI_API_KEY; unset: no key sent)")
+    p.add_argument("--preset", default="default", help="default")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. temperature=0.2, max_tokens=2048, stop_radius_m=0.3, action_horizon=3")
+    _output_options(p, "rebuild over an output made with another config (answers come from the cache)")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_cot)
 
     p = sub.add_parser("import-vqa", help="LLaVA conversation JSON or question/answer JSONL + images -> cog_vqa shards",
                        description="D_cog's general VQA: each entry with one readable image becomes a row (the image as "

@@ -385,6 +385,26 @@ def _traversability_problems(table: pa.Table, keys: list) -> list[tuple[int, str
     return out
 
 
+def _cot_problems(table: pa.Table, keys: list) -> list[tuple[int, str, str]]:
+    """Rules of CoT rows JSON Schema cannot say: `agrees` is decision == implied_action, the prompt's
+    current position (scene_xy[4]) is the origin, keys lie under their episode."""
+    names = {n for n in table.column_names if table.column(n).null_count == 0}
+    out: list[tuple[int, str, str]] = []
+    if {"agrees", "decision", "implied_action"} <= names:
+        same = pc.equal(table.column("decision"), table.column("implied_action"))
+        for row in np.flatnonzero(pc.not_equal(same, table.column("agrees")).to_numpy(zero_copy_only=False)):
+            out.append((int(row), "agrees", "is not decision == implied_action"))
+    if "scene_xy" in names:
+        current = column_numpy(table.column("scene_xy"))[:, 4, :]
+        for row in np.flatnonzero(np.abs(current).max(axis=1) > 0):
+            out.append((int(row), "scene_xy", "the current position (item 4) is not the origin of the robot frame at t"))
+    if {"key", "episode_id"} <= names:
+        for row, (key, ep) in enumerate(zip(keys, table.column("episode_id").to_pylist(), strict=True)):
+            if key is not None and not key.startswith(f"{ep}/"):
+                out.append((row, "key", f"does not start with its episode_id '{ep}/'"))
+    return out
+
+
 def _count(table: pa.Table, column: str) -> Counter:
     col = table.column(column).combine_chunks()
     if pa.types.is_list(col.type):
@@ -414,6 +434,8 @@ def _check_rows(task, rel, table, binary, checker, file_family, file_split, rep:
         extra = _traversability_problems(table, keys)
     elif task.schema_name == VQA:
         extra = vqa_row_problems(table, keys)
+    elif task.schema_name == COT:
+        extra = _cot_problems(table, keys)
     else:
         extra = []
     for row, fld, msg in extra:
