@@ -26,6 +26,12 @@ SCENE ?= $(MAP)
 SIM_EPISODES ?= data/sim/episodes
 SIM_SAMPLES ?= data/sim/samples
 SIM_LABELS ?= data/sim/traversability
+FRAME_SOURCES ?= $(DEMO_OUT)/sim/episodes
+TASK ?= data/annotation_task
+ANNOTATIONS ?= $(TASK)
+HUMAN_LABELS ?= data/human_traversability
+SELECT_ARGS ?=
+IMPORT_ARGS ?=
 RENDER_PRESET ?= default
 RENDER_ARGS ?=
 VIDEOS ?= videos
@@ -42,7 +48,7 @@ EXPORT_FORMAT ?= lerobot
 EXPORT_OUT ?= data/exports/$(EXPORT_FORMAT)
 BROWSER_APT := chromium fonts-dejavu-core
 
-.PHONY: help setup setup-browser setup-ray setup-interop demo test test-slow logs sim video samples validate stats report export train evaluate bench lint clean
+.PHONY: help setup setup-browser setup-ray setup-interop demo test test-slow logs sim video samples select-frames import-polygons validate stats report export train evaluate bench lint clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F ':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
@@ -103,6 +109,13 @@ video: setup  ## stages extract_frames + reconstruct_sfm: VIDEOS (files or folde
 samples: setup  ## stage build_samples: EPISODES -> SAMPLES shards
 	$(BIN)/socnav build-samples $(EPISODES) --out $(SAMPLES) --workers $(WORKERS)
 
+select-frames: setup  ## stage select_frames: FRAME_SOURCES (Episodes or samples) -> TASK (LabelMe + COCO annotation task)
+	$(BIN)/socnav select-frames $(FRAME_SOURCES) --out $(TASK) --workers $(WORKERS) $(SELECT_ARGS)
+
+import-polygons: setup  ## stage import_polygons: ANNOTATIONS (LabelMe/COCO/CVAT; default TASK's labelme/) -> HUMAN_LABELS, validated
+	$(BIN)/socnav import-polygons $(ANNOTATIONS) --frames $(TASK) --out $(HUMAN_LABELS) $(IMPORT_ARGS)
+	$(BIN)/socnav validate $(HUMAN_LABELS)
+
 validate: setup  ## validate DATA: one dataset, or a folder of them, each by its kind (default: the demo's shards)
 	$(BIN)/socnav validate $(DATA) --workers $(WORKERS)
 
@@ -121,11 +134,11 @@ train: setup  ## stage train: TRAIN_DATA shards -> RUN (TRAIN_PRESET tiny|small|
 evaluate: setup  ## stage evaluate: RUN on the test split of TRAIN_DATA -> EVAL_OUT (metrics.json, table.md, predictions.parquet)
 	$(BIN)/socnav evaluate $(RUN) $(TRAIN_DATA) --out $(EVAL_OUT)
 
-bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM), train, render, SAFE-GRPO
+bench: setup  ## benchmarks: shards, validate, convert_logs, grid A* (vs networkx, OMPL), plan (city map), video (SfM), train, render, SAFE-GRPO, polygons
 	$(BIN)/python bench/shards.py; s=$$?; $(BIN)/python bench/validate.py || s=1; $(BIN)/python bench/convert_logs.py || s=1; \
 	$(BIN)/python bench/grid_astar.py || s=1; $(BIN)/python bench/plan.py || s=1; $(BIN)/python bench/video.py || s=1; \
 	$(BIN)/python bench/train.py || s=1; $(BIN)/python bench/render.py || s=1; \
-	$(BIN)/python bench/grpo.py || s=1; exit $$s
+	$(BIN)/python bench/grpo.py || s=1; $(BIN)/python bench/polygons.py || s=1; exit $$s
 
 lint: setup  ## ruff
 	$(BIN)/ruff check socnav_data pipelines cli tests bench

@@ -198,6 +198,29 @@ def cmd_traversability(args: argparse.Namespace) -> int:
     return _finish(res)
 
 
+def cmd_select_frames(args: argparse.Namespace) -> int:
+    from pipelines import select_frames
+
+    cfg = apply_overrides(_preset(select_frames.PRESETS, args.preset), args.set)
+    if _show_config(args, cfg):
+        return 0
+    res = select_frames.run(cfg, [Path(p) for p in args.inputs], Path(args.out), overwrite=args.overwrite,
+                            workers=args.workers, progress=not args.quiet, verify=args.verify)
+    return _finish(res)
+
+
+def cmd_import_polygons(args: argparse.Namespace) -> int:
+    from pipelines import import_polygons
+
+    named = ["drop_bad_polygons=true"] if args.drop_bad_polygons else []
+    cfg = apply_overrides(_preset(import_polygons.PRESETS, args.preset), named + args.set)
+    if _show_config(args, cfg):
+        return 0
+    res = import_polygons.run(cfg, [Path(p) for p in args.annotations], Path(args.frames), Path(args.out),
+                              overwrite=args.overwrite, progress=not args.quiet, verify=args.verify)
+    return _finish(res)
+
+
 def cmd_import_vqa(args: argparse.Namespace) -> int:
     from pipelines import import_vqa
 
@@ -415,6 +438,8 @@ EXAMPLES = {
     "plan": "socnav plan map.yaml --road-network roads.geojson --out data/plan",
     "render": "socnav render data/plan --scene map.yaml --out data/sim_episodes --depth",
     "traversability": "socnav traversability data/sim_episodes --out data/traversability",
+    "select-frames": "socnav select-frames data/video_episodes --out data/task --set select.max_per_recording=50",
+    "import-polygons": "socnav import-polygons data/task --frames data/task --out data/human_traversability",
     "cot": "socnav cot data/samples --endpoint http://127.0.0.1:8000/v1 --model Qwen/Qwen2.5-VL-72B-Instruct --out data/cot",
     "import-vqa": "socnav import-vqa llava_v1_5_mix665k.json --images data/llava --out data/vqa --preset llava_mix",
     "grid-check": "socnav grid-check Berlin_0_256.map Berlin_0_256.map.scen --every 10",
@@ -615,6 +640,47 @@ def build_parser(relaxed: bool = False) -> argparse.ArgumentParser:
     _output_options(p, "rebuild over an output made with another config (answers come from the cache)")
     _common(p, workers=False)
     p.set_defaults(func=cmd_cot)
+
+    p = sub.add_parser("select-frames", help="Episodes or samples -> frames worth annotating, as a LabelMe/COCO task",
+                       description="Appendix A.2's automatic filtering with cheap image statistics: frames that are "
+                       "textureless, dominated by a uniform top (sky, a plain wall) or bottom (ground), nearer than 1 m "
+                       "over half the depth map (Episodes with depth/), blurred against their recording's median, too "
+                       "close in time or near-duplicates of the last kept frame are rejected, each counted by reason; "
+                       "then at most N per recording, drawn (seeded) from equal strata of its time. Writes images/, "
+                       "labelme/ (empty LabelMe 5 files), coco.json (images + the traversability labels as categories; "
+                       "CVAT imports it), labels.txt, frames.json and _manifest.json. Annotate with: labelme OUT/images "
+                       "--output OUT/labelme --labels OUT/labels.txt --nodata")
+    p.add_argument("inputs", nargs="+", help="Episode folders (or folders of them), or samples datasets (the o_t frame "
+                   "of each sample)")
+    p.add_argument("--out", required=True, help="task folder to write")
+    p.add_argument("--preset", default="default", help="default (20 frames per recording, 2 s apart), small")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. select.max_per_recording=50, select.min_gap_s=5, "
+                   "select.frame_stride=5, select.max_sky_share=0.7, select.seed=1")
+    _output_options(p, "rebuild over an output made with another config or inputs")
+    _common(p)
+    p.set_defaults(func=cmd_select_frames)
+
+    p = sub.add_parser("import-polygons", help="LabelMe / COCO / CVAT polygons -> cog_traversability shards",
+                       description="Reads LabelMe JSON (a folder of them, or a select-frames task folder), COCO "
+                       "segmentation polygons (.json) and CVAT for images 1.1 (.xml), shifts vertices by -0.5 px into "
+                       "the schema's pixel centres (the tools count from the image corner), maps labels to appendix "
+                       "A.2's names (case-insensitive) and checks every polygon with shapely: 3..256 vertices, simple, "
+                       "non-zero area, inside the image, a known class. Every problem is listed (file, image, polygon "
+                       "index) in _manifest.json; an image with problems is a counted skip (bad_polygon) unless "
+                       "--drop-bad-polygons keeps its good polygons; unannotated images are skipped as no_polygons. "
+                       "Writes cog_traversability/{split}-*.parquet shards split by recording, and _manifest.json.")
+    p.add_argument("annotations", nargs="+", help="LabelMe folder or .json, COCO .json, CVAT .xml, or a task folder")
+    p.add_argument("--frames", required=True, help="the task folder select-frames wrote (images/ and frames.json)")
+    p.add_argument("--out", required=True, help="dataset folder to write")
+    p.add_argument("--drop-bad-polygons", action="store_true", help="keep an image's good polygons, drop its bad ones "
+                   "(default: skip the whole image)")
+    p.add_argument("--preset", default="default", help="default, lenient (= --drop-bad-polygons), small")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field, e.g. max_vertices=64, splits.train=0.8, rows_per_file=500")
+    _output_options(p, "rebuild over an output made with another config or inputs")
+    _common(p, workers=False)
+    p.set_defaults(func=cmd_import_polygons)
 
     p = sub.add_parser("import-vqa", help="LLaVA conversation JSON or question/answer JSONL + images -> cog_vqa shards",
                        description="D_cog's general VQA: each entry with one readable image becomes a row (the image as "

@@ -8,7 +8,10 @@ frames), `out_dir/real_episodes/` (those bags through `convert_logs`), `out_dir/
 video through extract_frames and reconstruct_sfm: metric Episodes), `out_dir/sim/` (a synthetic semantic
 city, through `plan_trajectories`: standard and recovery trajectories, validated, `plan.png`; then
 `render_views`: rendered sim Episodes, `sim/episodes/_views.png`; and `label_traversability`: auto
-traversability polygons as `cog_traversability` shards, validated), `out_dir/samples/` (shards + manifest
+traversability polygons as `cog_traversability` shards, validated), `out_dir/cog/` (human traversability
+polygons: `select_frames` exports an annotation task of the rendered frames, `cog/task/`; LabelMe files are
+drawn into `cog/labelme/` at demo time from the class maps, standing in for an annotator; `import_polygons`
+turns them into `cog_traversability` shards, `cog/traversability/`, validated), `out_dir/samples/` (shards + manifest
 from every family, `stats.json`, the `README.md` card), validated, `out_dir/preview.png`, `out_dir/report.html`;
 then a short training run and its evaluation; last, every dataset of the tree validated by its kind.
 """
@@ -22,13 +25,18 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from socnav_data.cog.annotations import labelme_with_polygons
+from socnav_data.cog.selection import SelectSpec, read_frames_index
+from socnav_data.episode import find_episodes, read_episode
 from socnav_data.errors import UnsafeOutputError, ValidationFailed
+from socnav_data.io.images import decode_png_ids
 from socnav_data.logs.presets import presets
 from socnav_data.logs.synthetic_logs import BagSpec, write_bag
 from socnav_data.manifest import write_json_atomic
 from socnav_data.outputs import OutputLock
 from socnav_data.plots import contact_sheet, pick_rows
 from socnav_data.sim.synthetic import SemanticCitySpec, write_semantic_city
+from socnav_data.sim.traversability import PolygonSpec, auto_label
 from socnav_data.sim.views import WalkTiming
 from socnav_data.splits import SplitSpec
 from socnav_data.synthetic import WalkSpec, make_episode
@@ -42,10 +50,12 @@ from . import (
     evaluate,
     export,
     extract_frames,
+    import_polygons,
     label_traversability,
     plan_trajectories,
     reconstruct_sfm,
     render_views,
+    select_frames,
 )
 from . import report as report_stage
 from . import train as train_stage
@@ -64,6 +74,8 @@ DEMO_TRAIN = replace(train_stage.PRESETS["tiny"], steps=40, batch_size=16, image
 DEMO_RENDER = replace(render_views.PRESETS["default"], max_trajectories=6, split_unit="trajectory",
                       timing=WalkTiming(frame_rate_hz=2.0, pose_rate_hz=10.0))
 DEMO_LABELS = replace(label_traversability.PRESETS["small"], frame_stride=2)
+# Human traversability polygons: 4 frames per recording of the rendered views, 3 s apart, as a LabelMe task.
+DEMO_SELECT = replace(select_frames.PRESETS["default"], select=SelectSpec(frame_stride=2, max_per_recording=4, min_gap_s=3.0))
 
 
 @dataclass(frozen=True)
@@ -85,6 +97,10 @@ class Config:
     plan: plan_trajectories.Config = field(default_factory=lambda: plan_trajectories.PRESETS["small"])
     render: render_views.Config | None = field(default_factory=lambda: DEMO_RENDER)
     labels: label_traversability.Config = field(default_factory=lambda: DEMO_LABELS)
+    # D_cog's human polygons: an annotation task of rendered frames (None: left out), LabelMe files drawn
+    # into it at demo time, imported as cog_traversability shards.
+    select: select_frames.Config | None = field(default_factory=lambda: DEMO_SELECT)
+    human_labels: import_polygons.Config = field(default_factory=lambda: import_polygons.PRESETS["default"])
     # D_video: a synthetic street video through extract_frames and reconstruct_sfm (None: left out).
     street: StreetSpec | None = field(default_factory=lambda: DEMO_STREET)
     # Small files so that even the demo has several shards and row groups; even splits of recordings.
@@ -180,6 +196,37 @@ def _video(street: StreetSpec, folder: Path, overwrite: bool, workers: int, prog
     return reconstruct_sfm.run(cfg, [folder / "frames"], folder / "episodes", overwrite=overwrite, progress=progress)
 
 
+def _demo_annotations(task: Path, episodes: Path, folder: Path) -> Path:
+    """LabelMe files for a task's frames in `folder` (rewritten each run, same bytes for the same task),
+    drawn from the renderer's class maps by the auto-label protocol, standing in for an annotator."""
+    _reset(folder)
+    dirs = {read_episode(d).meta.id: d for d in find_episodes([episodes])}
+    for fid, f in sorted(read_frames_index(task).items()):
+        ids = decode_png_ids((dirs[f["episode_id"]] / "classes" / f"{f['index']:06d}.png").read_bytes())
+        label = auto_label(ids, PolygonSpec())
+        if label.reason:
+            continue  # nothing walkable in view: left unannotated (a no_polygons skip)
+        empty = json.loads((task / "labelme" / f"{fid}.json").read_text())
+        write_json_atomic(folder / f"{fid}.json", labelme_with_polygons(empty, [(p.label, p.xy_px) for p in label.polygons]))
+    write_json_atomic(folder / STAMP, {"task": str(task.name)})  # "_" files are not read as annotations
+    return folder
+
+
+def _human_labels(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bool) -> tuple[StageResult, StageResult]:
+    """select_frames -> LabelMe files drawn at demo time -> import_polygons -> validated shards, under out_dir/cog."""
+    assert cfg.select is not None
+    cog = out_dir / "cog"
+    task = select_frames.run(cfg.select, [out_dir / "sim" / "episodes"], cog / "task", overwrite=overwrite, workers=workers,
+                             progress=progress)
+    drawn = _demo_annotations(cog / "task", out_dir / "sim" / "episodes", cog / "labelme")
+    human = import_polygons.run(cfg.human_labels, [drawn], cog / "task", cog / "traversability", overwrite=overwrite,
+                                progress=progress)
+    report = validate(cog / "traversability", workers=workers, progress=False)
+    if not report.ok:
+        raise ValidationFailed(cog / "traversability", report.problems)
+    return task, human
+
+
 def run(cfg: Config, out_dir: Path, *, overwrite: bool = False, workers: int = 1, progress: bool = True) -> StageResult:
     """Build, shard and validate the demo dataset under `out_dir` (locked for the run); raises
     `ValidationFailed` on problems."""
@@ -207,7 +254,7 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
     plan_report = validate(out_dir / "sim" / "trajectories", progress=False)
     if not plan_report.ok:
         raise ValidationFailed(out_dir / "sim" / "trajectories", plan_report.problems)
-    views = labels = None
+    views = labels = human = None
     if cfg.render is not None:
         views = render_views.run(cfg.render, out_dir / "sim" / "trajectories", city_yaml, out_dir / "sim" / "episodes",
                                  overwrite=overwrite, workers=workers, progress=progress)
@@ -231,6 +278,8 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         label_report = validate(out_dir / "sim" / "traversability", workers=workers, progress=False)
         if not label_report.ok:
             raise ValidationFailed(out_dir / "sim" / "traversability", label_report.problems)
+        if cfg.select is not None:
+            human = _human_labels(cfg, out_dir, overwrite, workers, progress)
     learnt = ""
     if cfg.train is not None:
         trained = train_stage.run(cfg.train, [out_dir / "samples"], out_dir / "run", overwrite=overwrite, check_images="skip",
@@ -253,20 +302,28 @@ def _run(cfg: Config, out_dir: Path, overwrite: bool, workers: int, progress: bo
         f"demo: episodes={built.manifest['stats']['episodes']}{logs} samples={c['total']} "
         + " ".join(f"{k}={v}" for k, v in c["by_split"].items())
         + f" files={report.files} valid=yes [{tags}]; sim: standard={planned.counts['by_tag']['standard']} "
-        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{_sim_line(views, labels)}{learnt}; exports: "
+        f"recovery={planned.counts['by_tag']['recovery']} valid=yes{_sim_line(views, labels, human)}{learnt}; exports: "
         + " ".join(f"{e.manifest['config']['format']} frames={e.counts['total']}" for e in exported)
         + f"; tree: datasets={len(tree)} valid=yes; in {secs:.1f}s -> {out_dir / 'samples'} (stats.json, README.md; "
         f"report: {page.out_dir / 'report.html'}; pictures: {preview}, {out_dir / 'sim' / 'trajectories' / 'city' / 'plan.png'})"
     )
+    # Navigation CoT needs a VLM endpoint (none is built in): the command to run against one.
+    summary += (f"; navigation CoT (needs an OpenAI-compatible VLM endpoint): socnav cot {out_dir / 'samples'} "
+                f"--endpoint http://127.0.0.1:8000/v1 --model Qwen/Qwen2.5-VL-72B-Instruct --out {out_dir / 'cog' / 'cot'}")
     return StageResult(STAGE, out_dir, built.skipped, c, summary, built.manifest)
 
 
-def _sim_line(views: StageResult | None, labels: StageResult | None) -> str:
-    """The rendered part of the demo's summary: Episodes and frames, auto traversability labels."""
+def _sim_line(views: StageResult | None, labels: StageResult | None,
+              human: tuple[StageResult, StageResult] | None = None) -> str:
+    """The rendered part of the demo's summary: Episodes and frames, auto and human traversability labels."""
     if views is None:
         return ""
     line = f" rendered: episodes={views.counts['total']} frames={views.manifest['stats']['frames']}"
     if labels is not None:
         st = labels.manifest["stats"]
         line += f" traversability images={labels.counts['total']} (mask IoU mean={st['mask_iou_mean']}) valid=yes"
+    if human is not None:
+        task, imported = human
+        line += (f" annotation task={task.counts['total']} frames -> human polygons images={imported.counts['total']} "
+                 f"polygons={imported.manifest['stats']['polygons']} valid=yes")
     return line

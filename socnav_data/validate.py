@@ -347,7 +347,8 @@ def _polygons(table: pa.Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _traversability_problems(table: pa.Table, keys: list) -> list[tuple[int, str, str]]:
     """Rules of traversability rows JSON Schema cannot say: polygon lists agree, labels are known,
-    polygons are usable in their image (see the module docstring), keys lie under their source."""
+    polygons are usable in their image (see the module docstring), keys lie under their source, and
+    `mask_iou` is set exactly for the renderer's auto labels (`label_source` auto_render)."""
     names = {n for n in table.column_names if table.column(n).null_count == 0}
     schema = load_schema(TRAVERSABILITY)
     known = set(schema["properties"]["polygon_label"]["items"]["enum"])
@@ -382,6 +383,13 @@ def _traversability_problems(table: pa.Table, keys: list) -> list[tuple[int, str
         for row, (key, src) in enumerate(zip(keys, table.column("source_id").to_pylist(), strict=True)):
             if key is not None and not key.startswith(f"{src}/"):
                 out.append((row, "key", f"does not start with its source_id '{src}/'"))
+    if "label_source" in names and "mask_iou" in table.column_names:  # auto labels carry their IoU, human ones none
+        for row, (src, iou) in enumerate(zip(table.column("label_source").to_pylist(),
+                                             table.column("mask_iou").to_pylist(), strict=True)):
+            if src == "auto_render" and iou is None:
+                out.append((row, "mask_iou", "null for an auto_render label (the renderer's labels carry their mask IoU)"))
+            elif src != "auto_render" and iou is not None:
+                out.append((row, "mask_iou", f"{iou} for a {src} label: human polygons have no mask to compare with (null)"))
     return out
 
 

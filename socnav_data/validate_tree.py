@@ -9,8 +9,8 @@ the sample builder reads them (`episode.read_episode`: schema, pose arrays, fram
 as `images` asks, every frame checked as a JPEG of the camera's size. Frame folders (`video_frames.v1`:
 extract-frames) have each `video.json` checked against its schema and every kept frame's file. Any other
 kind (an evaluation, a future stage) has the files its manifest lists checked. For every kind: each
-listed entry's size and sha256 (folders by their tree digest), and entries on disk the manifest does
-not list.
+listed entry's size and sha256 (folders by their tree digest; an entry marked `editable`, such as an
+annotation task's labelme/, only its presence), and entries on disk the manifest does not list.
 """
 
 from __future__ import annotations
@@ -48,7 +48,11 @@ def validate_dataset(path: Path, *, images: str = "decode", workers: int = 1, pr
     kind = manifest.get("kind", "")
     if kind in SHARD_KINDS:
         return kind, validate(path, images=images, workers=workers, progress=progress)
-    problems = [Problem(MANIFEST_NAME, None, None, m) for m in file_problems(path, manifest["files"], deep=True)]
+    # An entry marked editable (select-frames' labelme/, where people draw) may change: only its presence is checked.
+    fixed = [f for f in manifest["files"] if not f.get("editable")]
+    problems = [Problem(MANIFEST_NAME, None, None, m) for m in file_problems(path, fixed, deep=True)]
+    problems += [Problem(MANIFEST_NAME, None, None, f"{f['path']}: missing") for f in manifest["files"]
+                 if f.get("editable") and not (path / f["path"]).exists()]
     listed = {f["path"].split("/")[0] for f in manifest["files"]}
     for entry in sorted(p.name for p in path.iterdir()):
         if entry not in listed and entry != MANIFEST_NAME and entry not in STAGE_FILES and not entry.startswith("."):

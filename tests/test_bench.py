@@ -14,7 +14,8 @@ def test_shard_benchmark_runs():
     res = subprocess.run([sys.executable, "bench/shards.py", "--samples", "300", "--repeats", "1"],
                          capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert res.returncode in (0, 1), res.stderr  # 1: a target missed at this tiny size
-    for line in ("write: socnav / pyarrow", "read: socnav / webdataset", "loader (batched) / delivery"):
+    for line in ("write: socnav / pyarrow", "read: socnav / webdataset", "loader (batched) / delivery",
+                 "v1 per-sample", "v2 frames-once", "loader v2 / v1 (batched)", "bytes v1 / v2"):
         assert line in res.stdout
 
 
@@ -100,4 +101,24 @@ def test_grpo_benchmark_runs():
     res = subprocess.run([sys.executable, "bench/grpo.py", "--quick"], capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert res.returncode == 0, res.stderr
     for line in ("rendered Episodes", "reward total", "waypoints on traversable cells", "RESULT safe_grpo/imitation"):
+        assert line in res.stdout, res.stdout
+
+
+@pytest.mark.slow
+def test_cot_benchmark_runs():
+    res = subprocess.run([sys.executable, "bench/cot.py", "--requests", "50", "--repeats", "1", "--episodes", "1"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert res.returncode in (0, 1), res.stderr
+    for line in ("bare HTTP round trip", "client / bare HTTP round trip", "stage overhead per sample"):
+        assert line in res.stdout, res.stdout
+
+
+@pytest.mark.slow
+def test_engine_benchmark_runs():
+    pytest.importorskip("ray", reason="ray is not installed (the `ray` extra: make setup-ray)")
+    res = subprocess.run([sys.executable, "bench/engine.py", "--episodes", "12", "--repeats", "1", "--noop", "50"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert res.returncode in (0, 1), res.stderr[-2000:]
+    for line in ("embedded Ray / local pool (2 CPUs)", "ray start cluster / local pool", "per-task overhead",
+                 "outputs identical: True"):
         assert line in res.stdout, res.stdout

@@ -21,8 +21,18 @@ BOUNDS_TOLERANCE_PX = 0.5
 MIN_AREA_PX2 = 1e-9  # below this a polygon has no area (all vertices on one line, or repeated)
 
 
+# Reason codes of `polygon_issues`, stable (import manifests count problems by them).
+ISSUE_CODES = ("bad_points", "not_finite", "closed_twice", "too_few_vertices", "too_many_vertices", "outside_image",
+               "zero_area", "self_intersection")
+
+
 def polygon_problems(xy: np.ndarray, width: int, height: int, max_vertices: int) -> list[str]:
-    """Every problem of one image polygon, in words; empty when it is usable.
+    """Every problem of one image polygon, in words; empty when it is usable (`polygon_issues`' messages)."""
+    return [msg for _, msg in polygon_issues(xy, width, height, max_vertices)]
+
+
+def polygon_issues(xy: np.ndarray, width: int, height: int, max_vertices: int) -> list[tuple[str, str]]:
+    """Every problem of one image polygon as (code, message) pairs (codes: `ISSUE_CODES`); empty when usable.
 
     Args:
         xy: [N, 2] (x, y) pixel coordinates, open (see the module docstring).
@@ -37,39 +47,66 @@ def polygon_problems(xy: np.ndarray, width: int, height: int, max_vertices: int)
     try:
         pts = np.asarray(xy, dtype=np.float64)
     except (TypeError, ValueError):
-        return ["not an array of (x, y) numbers"]
+        return [("bad_points", "not an array of (x, y) numbers")]
     if pts.ndim != 2 or pts.shape[1] != 2:
-        return [f"shape {list(pts.shape)}: expected [N, 2] (x, y) vertices"]
+        return [("bad_points", f"shape {list(pts.shape)}: expected [N, 2] (x, y) vertices")]
     if not np.isfinite(pts).all():
         bad = int(np.flatnonzero(~np.isfinite(pts).all(axis=1))[0])
-        return [f"vertex {bad} is not finite ({pts[bad, 0]}, {pts[bad, 1]})"]
-    out: list[str] = []
+        return [("not_finite", f"vertex {bad} is not finite ({pts[bad, 0]}, {pts[bad, 1]})")]
+    out: list[tuple[str, str]] = []
     if len(pts) >= 2 and np.array_equal(pts[0], pts[-1]):
-        out.append("closed twice: the last vertex repeats the first (store polygons open)")
+        out.append(("closed_twice", "closed twice: the last vertex repeats the first (store polygons open)"))
         pts = pts[:-1]
     distinct = len(np.unique(pts, axis=0))
     if distinct < 3:
-        out.append(f"{distinct} distinct vertices: a polygon needs at least 3")
+        out.append(("too_few_vertices", f"{distinct} distinct vertices: a polygon needs at least 3"))
         return out
     if len(pts) > max_vertices:
-        out.append(f"{len(pts)} vertices: more than the {max_vertices} allowed")
+        out.append(("too_many_vertices", f"{len(pts)} vertices: more than the {max_vertices} allowed"))
     lo, x_hi, y_hi = -0.5 - BOUNDS_TOLERANCE_PX, width - 0.5 + BOUNDS_TOLERANCE_PX, height - 0.5 + BOUNDS_TOLERANCE_PX
     outside = np.flatnonzero((pts[:, 0] < lo) | (pts[:, 0] > x_hi) | (pts[:, 1] < lo) | (pts[:, 1] > y_hi))
     if outside.size:
         k = int(outside[0])
         more = f" (and {outside.size - 1} more)" if outside.size > 1 else ""
-        out.append(f"vertex {k} at ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {width}x{height} image{more}: "
-                   f"vertices must lie within [-0.5, {width - 0.5:g}] x [-0.5, {height - 0.5:g}] "
-                   f"(+-{BOUNDS_TOLERANCE_PX:g} px)")
+        out.append(("outside_image", f"vertex {k} at ({pts[k, 0]:g}, {pts[k, 1]:g}) lies outside the {width}x{height} "
+                    f"image{more}: vertices must lie within [-0.5, {width - 0.5:g}] x [-0.5, {height - 0.5:g}] "
+                    f"(+-{BOUNDS_TOLERANCE_PX:g} px)"))
     poly = _ShapelyPolygon(pts)
     spread = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
     if spread[1] <= 1e-9 * max(1.0, spread[0]):
-        out.append("zero area: the vertices lie on one line")
+        out.append(("zero_area", "zero area: the vertices lie on one line"))
     elif not poly.is_valid:  # a bow-tie too: its signed areas cancel, but it crosses itself
-        out.append(f"not simple: {shapely.is_valid_reason(poly)}")
+        out.append(("self_intersection", f"not simple: {shapely.is_valid_reason(poly)}"))
     elif not poly.area > MIN_AREA_PX2:
-        out.append("zero area")
+        out.append(("zero_area", "zero area"))
     return out
+
+
+def open_ring(xy: np.ndarray) -> np.ndarray:
+    """A polygon as stored: [N, 2] float64 without consecutive repeated vertices and without the closing
+    repeat of the first vertex (annotation tools may write rings closed, or a vertex twice on a double
+    click). Rows that are not finite are kept, for `polygon_issues` to name."""
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if len(pts) > 1:
+        moved = (pts[1:] != pts[:-1]).any(axis=1)
+        if not moved.all():
+            pts = pts[np.concatenate(([True], moved))]
+    while len(pts) > 1 and (pts[0] == pts[-1]).all():
+        pts = pts[:-1]
+    return pts
+
+
+def shapely_validity(rings: list[np.ndarray], vectorised: bool = True) -> np.ndarray:
+    """[P] bool: shapely's own validity check alone (`is_valid`), nothing else: the baseline the polygon
+    import benchmark (bench/polygons.py) compares its parse + convert + full check against. `vectorised`
+    builds all polygons in one call (shapely 2's array API); else one `Polygon(...).is_valid` each."""
+    if not vectorised:
+        return np.array([_ShapelyPolygon(r).is_valid for r in rings], dtype=bool)
+    if not rings:
+        return np.zeros(0, dtype=bool)
+    n = np.array([len(r) for r in rings])
+    xy = np.concatenate(rings).reshape(-1, 2)
+    return shapely.is_valid(shapely.polygons(shapely.linearrings(xy, indices=np.repeat(np.arange(len(rings)), n))))
 
 
 def _exteriors(geom: shapely.Geometry) -> list[np.ndarray]:
