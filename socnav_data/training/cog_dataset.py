@@ -52,7 +52,7 @@ from ..io.jpeg import decode_rgb
 from ..io.shards import read_row_group, row_group_sizes
 from ..manifest import MANIFEST_NAME, read_manifest
 from ..schemas import binary_fields
-from ..splits import SPLITS
+from .dataset import check_selection
 
 COG_KINDS = {"sample.vqa.v1": "cog_vqa", "sample.traversability.v1": "cog_traversability", "sample.cot.v1": "cog_cot"}
 FAMILIES = tuple(COG_KINDS.values())
@@ -117,7 +117,7 @@ class CogDataset(IterableDataset):
         manifests = [cog_manifest(r) for r in self.roots]
         self.kinds = [m["kind"] for m in manifests]
         present = {f.get("family", COG_KINDS[m["kind"]]) for m in manifests for f in m["files"]}
-        _check_selection(self.roots[0], split, families, present)
+        check_selection(self.roots[0], split, families, present, known=FAMILIES)
         if not 0 <= rank < world_size:
             raise ConfigError(None, "rank", f"rank {rank} not in [0, {world_size})")
         self.split, self.shuffle, self.decode = split, shuffle, decode
@@ -238,16 +238,3 @@ def collate_cog(batch: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _check_selection(root: Path, split: str, families: Sequence[str] | None, present: set[str]) -> None:
-    """Refuse an unknown split or family name (a typo would otherwise select nothing), both at once."""
-    problems, fields = [], []
-    if split not in SPLITS:
-        problems.append(f"unknown split {split!r}; known splits: {', '.join(SPLITS)}")
-        fields.append("split")
-    unknown = [f for f in families or () if f not in present and f not in FAMILIES]
-    if unknown:
-        problems.append(f"unknown families {unknown}; these datasets have {sorted(present)}, cog families: "
-                        f"{', '.join(FAMILIES)}")
-        fields.append("families")
-    if problems:
-        raise ConfigError(root / MANIFEST_NAME, "/".join(fields), "; ".join(problems))

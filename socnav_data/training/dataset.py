@@ -17,7 +17,7 @@ import ctypes
 import json
 import os
 import weakref
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -128,7 +128,7 @@ class ShardDataset(IterableDataset):
         manifest = json.loads((self.root / MANIFEST_NAME).read_text())
         if isinstance(families, str):  # families="sim" means ("sim",), not the letters s, i, m
             families = (families,)
-        _check_selection(self.root, split, families, {f["family"] for f in manifest["files"]})
+        check_selection(self.root, split, families, {f["family"] for f in manifest["files"]})
         self.image_size = _check_image_size(image_size, decode)
         self.frame_cache_mb = frame_cache_mb
         self._budget: _Budget | None = None
@@ -484,16 +484,18 @@ def _give_back(budget: _Budget, held: list[int]) -> None:
     budget.used -= held[0]
 
 
-def _check_selection(root: Path, split: str, families: tuple[str, ...] | None, present: set[str]) -> None:
-    """Refuse an unknown split or family name (a typo would otherwise select nothing), all at once."""
+def check_selection(root: Path, split: str, families: Sequence[str] | None, present: set[str],
+                    known: Sequence[str] = FAMILIES) -> None:
+    """Refuse an unknown split or family name (a typo would otherwise select nothing), all at once;
+    `present`: the families the dataset(s) hold, `known`: those the reader knows."""
     problems, fields = [], []
     if split not in SPLITS:
         problems.append(f"unknown split {split!r}; known splits: {', '.join(SPLITS)}")
         fields.append("split")
-    unknown = [f for f in families or () if f not in present and f not in FAMILIES]
+    unknown = [f for f in families or () if f not in present and f not in known]
     if unknown:
         problems.append(f"unknown families {unknown}; this dataset has {sorted(present)}, "
-                        f"known families: {', '.join(FAMILIES)}")
+                        f"known families: {', '.join(known)}")
         fields.append("families")
     if problems:
         raise ConfigError(root / MANIFEST_NAME, "/".join(fields), "; ".join(problems))
