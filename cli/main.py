@@ -11,6 +11,7 @@ import dataclasses
 import json
 import logging
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from socnav_data.errors import ConfigError, SocnavError, ValidationFailed
 from socnav_data.logs.presets import PRESET_NAMES
 
 log = logging.getLogger("socnav")
+MAX_SKIPS_SHOWN = 50  # skip lines a stage prints (an import of 600k entries may skip tens of thousands)
 
 
 def apply_overrides(cfg: Any, pairs: list[str]) -> Any:
@@ -86,8 +88,13 @@ def _finish(res: Any) -> int:
 def _report_skips(res: Any) -> None:
     """Print a finished stage's skips (one line each) and a retry hint for transient ones."""
     skipped = res.manifest.get("skipped", [])
-    for s in skipped if not res.skipped else []:
+    shown = skipped[:MAX_SKIPS_SHOWN] if not res.skipped else []
+    for s in shown:
         print(f"skipped {s['item']} [{s['code']}]: {s['reason']}", file=sys.stderr)
+    if not res.skipped and len(skipped) > len(shown):
+        codes = Counter(s["code"] for s in skipped[len(shown):])
+        print(f"... and {len(skipped) - len(shown)} more skipped ({', '.join(f'{k}={v}' for k, v in codes.most_common())}): "
+              f"every one is listed in {Path(res.out_dir) / '_manifest.json'} (skipped)", file=sys.stderr)
     transient = [s["item"] for s in skipped if s["code"] in TRANSIENT_CODES]
     if transient:
         print(f"note: {len(transient)} item(s) failed for reasons that may pass on a retry "

@@ -91,3 +91,15 @@ def test_preview_by_key_and_by_episode(tree, tmp_path, capsys):
     assert "3 samples" in capsys.readouterr().out
     assert main(["preview", str(ds), "--key", "walk_zz/000001", "--out", str(out)]) == 1
     assert "no sample with key walk_zz/000001" in capsys.readouterr().err
+
+
+def test_a_stage_with_many_skips_prints_a_bounded_list(capsys):
+    from types import SimpleNamespace
+
+    from cli.main import MAX_SKIPS_SHOWN, _report_skips
+
+    skips = [{"item": f"e{i}", "code": "no_image" if i % 3 else "duplicate", "reason": "r"} for i in range(500)]
+    _report_skips(SimpleNamespace(skipped=False, out_dir="data/vqa", manifest={"skipped": skips}))
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == MAX_SKIPS_SHOWN + 1
+    assert err[-1].startswith(f"... and {500 - MAX_SKIPS_SHOWN} more skipped (no_image=") and "_manifest.json" in err[-1]
